@@ -1,0 +1,1 @@
+"""Controller plug-in API and built-in controllers."""

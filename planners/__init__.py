@@ -1,0 +1,1 @@
+"""Reference-trajectory planners (ruckig lookahead, stop-and-go)."""

@@ -1,0 +1,197 @@
+"""Unitree Go2 constants and models: one URDF, two simulators.
+
+Both the MuJoCo model (:func:`build_mj_spec` / :func:`build_mj_model`) and the Pinocchio model
+(:func:`build_pinocchio_model`) are built from example-robot-data's ``go2.urdf``, located through
+the installed distribution, so the two agree by construction (``tests/test_go2.py`` checks it).
+
+Joint order (MuJoCo and Pinocchio alike, the URDF's order): FL, FR, RL, RR legs, each
+(hip, thigh, calf). Note that Unitree's SDK order is FR, FL, RR, RL.
+"""
+from __future__ import annotations
+
+import functools
+import importlib.metadata
+import re
+import xml.etree.ElementTree as ET
+from pathlib import Path
+
+import numpy as np
+
+LEGS = ("FL", "FR", "RL", "RR")
+JOINT_NAMES = tuple(f"{leg}_{part}_joint" for leg in LEGS for part in ("hip", "thigh", "calf"))
+FOOT_NAMES = tuple(f"{leg}_foot" for leg in LEGS)
+NUM_JOINTS = 12
+
+#: Standing configuration from go2.srdf's "standing" group state (joint order above).
+DEFAULT_JOINT_POS = np.array([0.068, 0.785, -1.44, -0.068, 0.785, -1.44,
+                              0.068, 0.785, -1.44, -0.068, 0.785, -1.44])
+#: Base height of the SRDF's standing state [m] (feet ~on the ground).
+STANDING_HEIGHT = 0.335
+
+#: Motor limits from the URDF (<limit effort, velocity>), per (hip, thigh, calf).
+TORQUE_LIMIT = np.tile([23.7, 23.7, 45.43], 4)  # N·m
+VELOCITY_LIMIT = np.tile([30.1, 30.1, 15.7], 4)  # rad/s
+FOOT_RADIUS = 0.022  # m, the foot collision sphere
+CALF_LENGTH = 0.213  # m, calf joint to foot centre
+#: Reflected rotor inertia and viscous damping per joint (menagerie-like values; the URDF's rotor
+#: links already carry the rotor mass). Documented constants, not from the URDF.
+ARMATURE = 0.01  # kg·m²
+DAMPING = 0.1  # N·m·s/rad
+#: Unitree's advertised top speeds [m/s]: Air 2.5, Pro 3.5, EDU 3.7.
+TOP_SPEED = 3.5
+
+#: Points whose ground contact counts as a fall (body frame, metres): trunk box corners and knees.
+TRUNK_HALF_EXTENTS = (0.19, 0.047, 0.057)
+
+
+@functools.cache
+def description_dir() -> Path:
+    """Folder of example-robot-data's go2_description, found through the installed distribution."""
+    try:
+        dist = importlib.metadata.distribution("example-robot-data")
+    except importlib.metadata.PackageNotFoundError as exc:  # pragma: no cover - install problem
+        raise RuntimeError("example-robot-data is not installed: pip install example-robot-data") from exc
+    for f in dist.files or ():
+        if str(f).endswith("go2_description/urdf/go2.urdf"):
+            return Path(dist.locate_file(f)).parent.parent
+    raise RuntimeError("example-robot-data does not ship go2_description/urdf/go2.urdf")
+
+
+def urdf_path() -> Path:
+    return description_dir() / "urdf" / "go2.urdf"
+
+
+def srdf_path() -> Path:
+    return description_dir() / "srdf" / "go2.srdf"
+
+
+def _geometry_free_urdf() -> str:
+    """The URDF with visual/collision meshes removed (MuJoCo can't read .dae) and MuJoCo options."""
+    root = ET.parse(urdf_path()).getroot()
+    for link in root.iter("link"):
+        for tag in ("visual", "collision"):
+            for el in link.findall(tag):
+                link.remove(el)
+    mj = ET.SubElement(root, "mujoco")
+    ET.SubElement(mj, "compiler", {"fusestatic": "true", "discardvisual": "false",
+                                   "balanceinertia": "false", "angle": "radian"})
+    return ET.tostring(root, encoding="unicode")
+
+
+def build_mj_spec():
+    """MjSpec of the Go2 on a floor: free joint, foot spheres (the only colliding robot geoms),
+    visual capsules, PD+torque actuators, torque limits, sensors.
+
+    Actuator i drives joint i with force ``ctrl - kp q - kd qdot``: the simulation writes
+    ``ctrl = kp q* + kd dq* + tau`` and keeps ``-kp, -kd`` in ``actuator_biasprm``. The joint's
+    ``actfrcrange`` clamps the total to the Go2 torque limit.
+
+    Sensors (in order): touch per foot (4), then framepos of the fall checkpoints (trunk corners 8,
+    knees 4) (36 values).
+    """
+    import mujoco
+
+    spec = mujoco.MjSpec.from_string(_geometry_free_urdf())
+    spec.modelname = "go2"
+    spec.option.timestep = 0.005
+    spec.option.integrator = mujoco.mjtIntegrator.mjINT_IMPLICITFAST
+    spec.option.cone = mujoco.mjtCone.mjCONE_PYRAMIDAL
+    spec.compiler.degree = False
+
+    world = spec.worldbody
+    floor = world.add_geom(name="floor", type=mujoco.mjtGeom.mjGEOM_PLANE, size=[0, 0, 0.05],
+                           rgba=[0.5, 0.55, 0.6, 1])
+    floor.contype, floor.conaffinity = 1, 0
+    floor.friction = [1.0, 0.005, 0.0001]
+    world.add_light(pos=[0, 0, 4], dir=[0, 0, -1], type=mujoco.mjtLightType.mjLIGHT_DIRECTIONAL)
+
+    base = spec.body("base")
+    base.add_freejoint(name="root")
+    hx, hy, hz = TRUNK_HALF_EXTENTS
+    vis = base.add_geom(type=mujoco.mjtGeom.mjGEOM_BOX, size=[hx, hy, hz], rgba=[0.2, 0.2, 0.25, 1])
+    vis.contype = vis.conaffinity = 0
+    vis.group = 1
+    vis.mass = 0
+    for sx in (1, -1):
+        for sy in (1, -1):
+            for sz in (1, -1):
+                base.add_site(name=f"trunk_{sx:+d}{sy:+d}{sz:+d}", pos=[sx * hx, sy * hy, sz * hz])
+
+    for leg in LEGS:
+        thigh, calf = spec.body(f"{leg}_thigh"), spec.body(f"{leg}_calf")
+        for body in (thigh, calf):
+            g = body.add_geom(type=mujoco.mjtGeom.mjGEOM_CAPSULE, size=[0.018, 0, 0],
+                              fromto=[0, 0, 0, 0, 0, -0.2], rgba=[0.6, 0.6, 0.65, 1])
+            g.contype = g.conaffinity = 0
+            g.group = 1
+            g.mass = 0
+        calf.add_site(name=f"{leg}_knee", pos=[0, 0, 0])
+        foot = calf.add_geom(name=f"{leg}_foot", type=mujoco.mjtGeom.mjGEOM_SPHERE,
+                             size=[FOOT_RADIUS, 0, 0], pos=[0, 0, -CALF_LENGTH], rgba=[0.1, 0.1, 0.1, 1])
+        foot.contype, foot.conaffinity = 0, 1
+        foot.mass = 0
+        foot.condim = 3
+        calf.add_site(name=f"{leg}_foot", pos=[0, 0, -CALF_LENGTH], size=[FOOT_RADIUS * 1.3, 0, 0])
+
+    for i, name in enumerate(JOINT_NAMES):
+        j = spec.joint(name)
+        j.armature = ARMATURE
+        j.damping = [DAMPING, 0, 0] if np.ndim(j.damping) else DAMPING
+        j.actfrclimited = mujoco.mjtLimited.mjLIMITED_TRUE
+        j.actfrcrange = [-TORQUE_LIMIT[i], TORQUE_LIMIT[i]]
+        j.limited = mujoco.mjtLimited.mjLIMITED_TRUE
+        act = spec.add_actuator(name=name.replace("_joint", ""), target=name,
+                                trntype=mujoco.mjtTrn.mjTRN_JOINT)
+        act.gaintype = mujoco.mjtGain.mjGAIN_FIXED
+        act.biastype = mujoco.mjtBias.mjBIAS_AFFINE
+        act.gainprm[0] = 1.0
+        act.biasprm[:3] = [0.0, -25.0, -0.6]
+        act.ctrllimited = mujoco.mjtLimited.mjLIMITED_FALSE
+
+    for leg in LEGS:
+        spec.add_sensor(name=f"{leg}_touch", type=mujoco.mjtSensor.mjSENS_TOUCH,
+                        objtype=mujoco.mjtObj.mjOBJ_SITE, objname=f"{leg}_foot")
+    for site in fall_site_names():
+        spec.add_sensor(name=f"{site}_pos", type=mujoco.mjtSensor.mjSENS_FRAMEPOS,
+                        objtype=mujoco.mjtObj.mjOBJ_SITE, objname=site)
+    return spec
+
+
+def fall_site_names() -> tuple[str, ...]:
+    corners = tuple(f"trunk_{sx:+d}{sy:+d}{sz:+d}" for sx in (1, -1) for sy in (1, -1) for sz in (1, -1))
+    return corners + tuple(f"{leg}_knee" for leg in LEGS)
+
+
+@functools.cache
+def build_mj_model():
+    """Compiled MuJoCo model (cached; copy it before editing)."""
+    return build_mj_spec().compile()
+
+
+def standing_qpos(height: float = STANDING_HEIGHT) -> np.ndarray:
+    """MuJoCo qpos (19,) of the standing pose at the origin facing +x, quaternion (w, x, y, z)."""
+    return np.concatenate([[0.0, 0.0, height, 1.0, 0.0, 0.0, 0.0], DEFAULT_JOINT_POS])
+
+
+def build_pinocchio_model():
+    """Pinocchio model of the same URDF with a free-flyer root (nq 19, nv 18), armature set."""
+    import pinocchio as pin
+
+    model = pin.buildModelFromUrdf(str(urdf_path()), pin.JointModelFreeFlyer())
+    model.armature[6:] = ARMATURE
+    return model
+
+
+def mj_to_pin_q(qpos: np.ndarray) -> np.ndarray:
+    """MuJoCo qpos (…, 19) → Pinocchio q: quaternion (w,x,y,z) → (x,y,z,w); same joint order."""
+    q = np.array(qpos, dtype=float, copy=True)
+    q[..., 3:7] = qpos[..., [4, 5, 6, 3]]
+    return q
+
+
+def srdf_standing_joint_pos() -> np.ndarray:
+    """The SRDF's "standing" joint values, in JOINT_NAMES order (DEFAULT_JOINT_POS is a copy)."""
+    text = srdf_path().read_text()
+    state = re.search(r'<group_state name="standing".*?</group_state>', text, re.S).group(0)
+    values = dict(re.findall(r'<joint name="(\w+)" value="([^"]+)"', state))
+    return np.array([float(values[n]) for n in JOINT_NAMES])

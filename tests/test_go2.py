@@ -1,0 +1,78 @@
+"""MuJoCo and Pinocchio models of the Go2 agree (both are built from example-robot-data's URDF)."""
+import mujoco
+import numpy as np
+import pinocchio as pin
+import pytest
+
+from smoothturn import go2
+
+
+@pytest.fixture(scope="module")
+def models():
+    m = go2.build_mj_model()
+    pm = go2.build_pinocchio_model()
+    return m, mujoco.MjData(m), pm, pm.createData()
+
+
+def random_qpos(rng, m):
+    q = go2.standing_qpos()
+    q[:3] = rng.uniform(-1, 1, 3)
+    quat = rng.normal(size=4)
+    q[3:7] = quat / np.linalg.norm(quat)
+    lo, hi = m.jnt_range[1:, 0], m.jnt_range[1:, 1]
+    q[7:] = rng.uniform(lo, hi)
+    return q
+
+
+def test_sizes_mass_limits(models):
+    m, _, pm, _ = models
+    assert (m.nq, m.nv, m.nu) == (19, 18, 12) and (pm.nq, pm.nv) == (19, 18)
+    assert m.body_subtreemass[m.body("base").id] == pytest.approx(16.085, abs=1e-6)
+    assert sum(i.mass for i in pm.inertias) == pytest.approx(16.085, abs=1e-6)
+    np.testing.assert_allclose(m.jnt_actfrcrange[1:, 1], go2.TORQUE_LIMIT)
+    assert [pm.names[i] for i in range(2, 14)] == list(go2.JOINT_NAMES)
+    np.testing.assert_allclose(go2.srdf_standing_joint_pos(), go2.DEFAULT_JOINT_POS)
+
+
+def test_com_feet_and_jacobians_agree(models):
+    """At random configurations: CoM to 1e-9 m, feet to 1e-9 m, foot Jacobians to 1e-8.
+
+    Pinocchio's free-flyer velocity is (v_local, ω_local); MuJoCo's is (v_world, ω_local). The
+    MuJoCo Jacobian is mapped with J_pin[:, :3] = J_mj[:, :3] R, J_pin[:, 3:6] = J_mj[:, 3:6].
+    """
+    m, d, pm, pd = models
+    rng = np.random.default_rng(0)
+    foot_ids = [m.geom(n).id for n in go2.FOOT_NAMES]
+    frame_ids = [pm.getFrameId(n) for n in go2.FOOT_NAMES]
+    for _ in range(10):
+        qpos = random_qpos(rng, m)
+        d.qpos[:] = qpos
+        mujoco.mj_forward(m, d)
+        q = go2.mj_to_pin_q(qpos)
+        pin.forwardKinematics(pm, pd, q)
+        pin.updateFramePlacements(pm, pd)
+        com = pin.centerOfMass(pm, pd, q)
+        np.testing.assert_allclose(com, d.subtree_com[m.body("base").id], atol=1e-9)
+        pin.computeJointJacobians(pm, pd, q)
+        R = d.xmat[m.body("base").id].reshape(3, 3)
+        for gid, fid in zip(foot_ids, frame_ids):
+            np.testing.assert_allclose(pd.oMf[fid].translation, d.geom_xpos[gid], atol=1e-9)
+            jp = np.zeros((3, m.nv))
+            mujoco.mj_jac(m, d, jp, None, d.geom_xpos[gid], m.geom_bodyid[gid])
+            jp_pin = pin.getFrameJacobian(pm, pd, fid, pin.LOCAL_WORLD_ALIGNED)[:3]
+            jp_mapped = jp.copy()
+            jp_mapped[:, :3] = jp[:, :3] @ R
+            np.testing.assert_allclose(jp_pin, jp_mapped, atol=1e-8)
+
+
+def test_mass_matrix_agrees(models):
+    """Joint-space inertia (with armature) of the leg block agrees to 1e-8."""
+    m, d, pm, pd = models
+    qpos = random_qpos(np.random.default_rng(1), m)
+    d.qpos[:] = qpos
+    mujoco.mj_forward(m, d)
+    M = np.zeros((m.nv, m.nv))
+    mujoco.mj_fullM(m, d, M)
+    Mp = pin.crba(pm, pd, go2.mj_to_pin_q(qpos))
+    Mp = np.triu(Mp) + np.triu(Mp, 1).T
+    np.testing.assert_allclose(Mp[6:, 6:], M[6:, 6:], atol=1e-8)
