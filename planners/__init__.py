@@ -1,1 +1,36 @@
-"""Reference-trajectory planners (ruckig lookahead, stop-and-go)."""
+"""Reference-trajectory planners (ruckig lookahead, stop-and-go).
+
+Jerk-limited references for the base (x, y, yaw and their rates) through an ordered goal
+sequence, usable by any controller::
+
+    from smoothturn.planners import LookaheadPlanner, PlannerConfig, plan_through_goals
+
+    traj = plan_through_goals(start_state_w, goals_w, PlannerConfig())
+    ref = traj.at_time(0.5)           # Reference(pos (3,), vel (3,), acc (3,))
+
+See :mod:`smoothturn.planners.ruckig_planner` for the limits approach and the lookahead rule.
+"""
+
+from .ruckig_planner import (
+    ChainTrajectory,
+    LookaheadPlanner,
+    PlannerConfig,
+    PlannerError,
+    PlannerLimits,
+    Reference,
+    StopAndGoPlanner,
+    pass_through_velocities,
+    plan_through_goals,
+)
+
+__all__ = [
+    "ChainTrajectory",
+    "LookaheadPlanner",
+    "PlannerConfig",
+    "PlannerError",
+    "PlannerLimits",
+    "Reference",
+    "StopAndGoPlanner",
+    "pass_through_velocities",
+    "plan_through_goals",
+]

@@ -1,0 +1,251 @@
+"""Tests for smoothturn.planners: limits, goal passing, lookahead rule, stop-and-go, replanning.
+
+Trajectories are sampled at 1 ms. Jerk is checked by finite differences of the sampled
+acceleration, which never exceed the (piecewise-constant) jerk bound; all limits get a 1e-3
+relative tolerance for float round-off.
+"""
+
+import math
+
+import numpy as np
+import pytest
+
+from smoothturn.planners import (
+    LookaheadPlanner,
+    PlannerConfig,
+    PlannerError,
+    PlannerLimits,
+    StopAndGoPlanner,
+    plan_through_goals,
+)
+
+DT = 1e-3
+TOL = 1e-3
+START = np.zeros(6)
+
+
+def track(turns_deg, step=3.0):
+    """Paper track geometry: goal i at p_{i-1} + step (cos θ_i, sin θ_i), θ_i = θ_{i-1} + turn_i."""
+    theta, p, goals = 0.0, np.zeros(2), []
+    for turn in turns_deg:
+        theta += math.radians(turn)
+        p = p + step * np.array([math.cos(theta), math.sin(theta)])
+        goals.append([p[0], p[1], theta])
+    return np.array(goals)
+
+
+TRACKS = {"90ccw": track((0, 90, 90)), "150zigzag": track((0, -150, 150)), "straight": track((0, 0, 0))}
+
+
+def dense(traj):
+    times = traj.t_start + np.arange(0.0, traj.duration + DT, DT)
+    return times, traj.sample(times)
+
+
+def wrap(a):
+    return (np.asarray(a) + np.pi) % (2 * np.pi) - np.pi
+
+
+def test_90ccw_geometry():
+    np.testing.assert_allclose(TRACKS["90ccw"], [[3, 0, 0], [3, 3, math.pi / 2], [0, 3, math.pi]], atol=1e-12)
+
+
+@pytest.mark.parametrize("lookahead", [True, False])
+@pytest.mark.parametrize("name", ["90ccw", "150zigzag"])
+def test_limits_hold_on_dense_samples(name, lookahead):
+    lim = PlannerLimits()
+    traj = plan_through_goals(START, TRACKS[name], PlannerConfig(lookahead=lookahead))
+    _, ref = dense(traj)
+    jerk = np.diff(ref.acc, axis=0) / DT
+    bound = 1.0 + TOL
+    # planar norms (which also bound each world axis)
+    assert np.linalg.norm(ref.vel[:, :2], axis=1).max() <= lim.v_max * bound
+    assert np.linalg.norm(ref.acc[:, :2], axis=1).max() <= lim.a_max * bound
+    assert np.linalg.norm(jerk[:, :2], axis=1).max() <= lim.j_max * bound
+    assert np.abs(ref.vel[:, :2]).max() <= lim.v_max * bound
+    # yaw
+    assert np.abs(ref.vel[:, 2]).max() <= lim.yaw_rate_max * bound
+    assert np.abs(ref.acc[:, 2]).max() <= lim.yaw_acc_max * bound
+    assert np.abs(jerk[:, 2]).max() <= lim.yaw_jerk_max * bound
+    # continuity: no jumps in position/velocity between samples
+    assert np.abs(np.diff(ref.pos, axis=0)).max() <= lim.v_max * DT * bound + 1e-9
+
+
+def test_custom_limits_hold():
+    lim = PlannerLimits(v_max=1.0, a_max=1.0, j_max=4.0, yaw_rate_max=1.0, yaw_acc_max=2.0, yaw_jerk_max=8.0)
+    traj = plan_through_goals(START, TRACKS["90ccw"], PlannerConfig(limits=lim))
+    _, ref = dense(traj)
+    assert np.linalg.norm(ref.vel[:, :2], axis=1).max() <= lim.v_max * (1 + TOL)
+    assert np.linalg.norm(ref.acc[:, :2], axis=1).max() <= lim.a_max * (1 + TOL)
+    assert np.abs(ref.vel[:, 2]).max() <= lim.yaw_rate_max * (1 + TOL)
+
+
+@pytest.mark.parametrize("lookahead", [True, False])
+@pytest.mark.parametrize("name", ["90ccw", "150zigzag"])
+def test_goals_passed_at_segment_end_times(name, lookahead):
+    goals = TRACKS[name]
+    traj = plan_through_goals(START, goals, PlannerConfig(lookahead=lookahead))
+    assert traj.segment_end_times.shape == (3,)
+    assert np.all(np.diff(traj.segment_end_times) > 0)
+    for goal, t in zip(goals, traj.segment_end_times):
+        ref = traj.at_time(t)
+        assert np.linalg.norm(ref.pos[:2] - goal[:2]) < 0.01
+        assert abs(wrap(ref.pos[2] - goal[2])) < 1e-3
+    assert traj.duration == pytest.approx(traj.segment_end_times[-1])
+
+
+def test_yaw_turns_the_short_way():
+    goals = np.array([[1.0, 0.0, math.radians(170)], [2.0, 0.0, math.radians(-170)]])
+    _, ref = dense(plan_through_goals(START, goals, PlannerConfig()))
+    # 170 -> -170 deg is a +20 deg turn, never a 340 deg one
+    assert ref.pos[-1, 2] == pytest.approx(math.radians(190), abs=1e-6)
+    assert np.all(np.diff(ref.pos[:, 2]) >= -1e-9)
+
+
+def pass_speeds(name, config=None):
+    traj = plan_through_goals(START, TRACKS[name], config or PlannerConfig())
+    return np.array([np.linalg.norm(traj.at_time(t).vel[:2]) for t in traj.segment_end_times]), traj
+
+
+def test_lookahead_rule_pass_through_speed():
+    straight, _ = pass_speeds("straight")
+    sharp, traj = pass_speeds("150zigzag")
+    right, _ = pass_speeds("90ccw")
+    assert straight[0] > right[0] > sharp[0] > 0.1
+    cfg = PlannerConfig()
+    assert straight[0] == pytest.approx(2.5 * math.cos(cfg.cross_angle_min), rel=1e-6)
+    for speeds in (straight, sharp, right):
+        assert speeds[-1] < 1e-6  # last goal at rest
+    # rule: v_max cos(turn / 2) for the 150 deg turn (not limited by braking on 3 m)
+    assert sharp[0] == pytest.approx(2.5 * math.cos(math.radians(75)), rel=1e-6)
+    # direction: bisector of incoming (+x) and outgoing (-150 deg) segments
+    v = traj.at_time(traj.segment_end_times[0]).vel[:2]
+    assert math.atan2(v[1], v[0]) == pytest.approx(math.radians(-75), abs=1e-6)
+    assert abs(traj.at_time(traj.segment_end_times[0]).vel[2]) < 1e-9  # yaw rate 0 at goals
+
+
+def test_lookahead_brakes_for_short_next_segment():
+    goals = np.array([[3.0, 0.0, 0.0], [3.2, 0.0, 0.0]])
+    speeds, _ = pass_speeds("straight", None)
+    traj = plan_through_goals(START, goals, PlannerConfig())
+    v0 = np.linalg.norm(traj.at_time(traj.segment_end_times[0]).vel[:2])
+    assert v0 == pytest.approx(math.sqrt(2 * 0.5 * 3.0 * 0.2), rel=1e-6) and v0 < speeds[0]
+    _, ref = dense(traj)
+    assert ref.pos[:, 0].max() <= 3.2 + 0.01  # no overshoot past the final goal
+
+
+def test_lookahead_is_faster_than_stop_and_go():
+    for name in ("90ccw", "straight"):
+        fast = plan_through_goals(START, TRACKS[name], PlannerConfig()).duration
+        stop = plan_through_goals(START, TRACKS[name], PlannerConfig(lookahead=False)).duration
+        assert fast < stop
+
+
+@pytest.mark.parametrize("name", ["90ccw", "150zigzag"])
+def test_stop_and_go_stops_at_every_goal(name):
+    planner = StopAndGoPlanner()
+    assert planner.config.lookahead is False
+    planner.reset(TRACKS[name], START)
+    traj = planner.trajectory
+    for t in traj.segment_end_times:
+        ref = traj.at_time(t)
+        assert np.abs(ref.vel).max() < 1e-6
+        assert np.abs(ref.acc).max() < 1e-6
+
+
+def follow(planner, t):
+    ref = planner.sample(t)
+    return np.concatenate([ref.pos, ref.vel])
+
+
+def test_replans_on_goal_index_and_large_error_only():
+    goals = TRACKS["90ccw"]
+    planner = LookaheadPlanner()
+    planner.reset(goals, START)
+    t_goal = planner.trajectory.segment_end_times[0]
+    # perfect and small-error tracking: no replan
+    for t in np.arange(0.0, 1.0, 0.05):
+        planner.update(t, follow(planner, t), 0)
+    state = follow(planner, 1.0)
+    state[:2] += [0.1, -0.1]
+    state[2] += 0.2
+    planner.update(1.0, state, 0)
+    assert planner.replan_count == 0
+    # large position error: replan from the measured state
+    state = follow(planner, 1.2)
+    state[1] += 0.5
+    planner.update(1.2, state, 0)
+    assert planner.replan_count == 1 and planner.last_replan_reason == "tracking_error"
+    np.testing.assert_allclose(planner.sample(1.2).pos[:2], state[:2], atol=1e-9)
+    # large yaw error alone also replans
+    state = follow(planner, 1.3)
+    state[2] += 0.8
+    planner.update(1.3, state, 0)
+    assert planner.replan_count == 2
+    # goal index advances: replan through the remaining goals
+    t = t_goal
+    planner.update(t, follow(planner, t), 1)
+    assert planner.replan_count == 3 and planner.last_replan_reason == "goal_index"
+    assert planner.trajectory.num_segments == 2
+    end = planner.trajectory.at_time(planner.trajectory.t_end)
+    np.testing.assert_allclose(end.pos[:2], goals[-1, :2], atol=0.01)
+    planner.update(t + 0.01, follow(planner, t + 0.01), 1)
+    assert planner.replan_count == 3
+
+
+def test_replan_keeps_reference_continuous():
+    planner = LookaheadPlanner()
+    planner.reset(TRACKS["150zigzag"], START)
+    t = 1.5
+    before = planner.sample(t)
+    planner.update(t, follow(planner, t), 1)
+    after = planner.sample(t)
+    np.testing.assert_allclose(after.pos, before.pos, atol=1e-9)
+    np.testing.assert_allclose(after.vel, before.vel, atol=1e-9)
+
+
+def test_sample_horizon_shape_and_continuity_across_boundary():
+    planner = LookaheadPlanner(PlannerConfig(dt=0.02, horizon_steps=10))
+    planner.reset(TRACKS["90ccw"], START)
+    t_b = planner.trajectory.segment_end_times[0]
+    hor = planner.sample_horizon(t_b - 0.1)
+    assert hor.pos.shape == hor.vel.shape == hor.acc.shape == (10, 3)
+    assert hor.as_array().shape == (10, 9)
+    # matches single samples and crosses the boundary smoothly
+    for i in (0, 5, 9):
+        np.testing.assert_allclose(hor.pos[i], planner.sample(t_b - 0.1 + 0.02 * i).pos, atol=1e-12)
+    fine = planner.sample_horizon(t_b - 0.05, dt=DT, steps=100)
+    assert np.abs(np.diff(fine.pos, axis=0)).max() < 2.5 * DT * 1.01
+    assert np.abs(np.diff(fine.vel[:, :2], axis=0)).max() < 3.0 * DT * 1.01
+    assert np.linalg.norm(planner.sample(t_b).pos[:2] - [3.0, 0.0]) < 0.01
+    # past the end: hold the final goal at rest
+    late = planner.sample(planner.trajectory.t_end + 5.0)
+    np.testing.assert_allclose(late.pos[:2], [0.0, 3.0], atol=0.01)
+    assert np.abs(late.vel).max() == 0.0
+
+
+def test_input_validation_and_errors():
+    goals = TRACKS["90ccw"]
+    with pytest.raises(ValueError):
+        plan_through_goals(np.array([0, 0, np.nan, 0, 0, 0]), goals)
+    with pytest.raises(ValueError):
+        plan_through_goals(START, goals[:, :2])
+    with pytest.raises(ValueError):
+        plan_through_goals(START, np.array([[1.0, np.inf, 0.0]]))
+    with pytest.raises(ValueError):
+        PlannerLimits(v_max=-1.0)
+    with pytest.raises(ValueError):
+        PlannerConfig(corner_speed_rule="nope")
+    planner = LookaheadPlanner()
+    with pytest.raises(RuntimeError):
+        planner.sample(0.0)
+    planner.reset(goals, START)
+    with pytest.raises(ValueError):
+        planner.update(0.0, START, 7)
+    assert issubclass(PlannerError, RuntimeError)
+
+
+def test_custom_corner_rule():
+    cfg = PlannerConfig(corner_speed_rule=lambda turn, lim: 0.5)
+    speeds, _ = pass_speeds("90ccw", cfg)
+    assert speeds[0] == pytest.approx(0.5, rel=1e-6)
