@@ -1,0 +1,172 @@
+"""The controller plug-in contract and the registry.
+
+A controller turns a :class:`~smoothturn.sim.RobotState` and the task's :class:`Commands` into a
+:class:`~smoothturn.sim.MotorCommand` for a batch of envs::
+
+    class MyController(Controller):
+        name = "mine"
+        control_dt = 0.02        # seconds between act() calls (a multiple of the sim dt)
+        batched = True           # handles B envs per call; False → the evaluator uses B = 1
+        n_lookahead = 2          # goals it wants in commands.lookahead_b
+
+        def reset(self, env_ids, commands, state): ...   # new episodes in env_ids
+        def act(self, state, commands) -> MotorCommand: ...
+
+Everything is batch first: ``state`` and ``commands`` hold all B envs; ``act`` returns ``(B, 12)``
+fields. ``reset`` gets the ids of the envs that start a new episode (their goals are already in
+``commands``); a controller keeps per-env memory (previous action, planner state) indexed by env.
+
+Register a controller for ``--controller NAME`` in one of three ways: built-ins in
+:data:`BUILTINS`; the entry-point group ``smoothturn.controllers`` in a package's metadata
+(``mine = "my_pkg.ctrl:MyController"``); or ``module:Class`` on the command line. ``NAME:ARG``
+passes ``ARG`` to a registered factory (``smoothturn:path/to/policy``).
+"""
+from __future__ import annotations
+
+import importlib
+import importlib.metadata
+from abc import ABC, abstractmethod
+from dataclasses import dataclass, fields
+from typing import Callable
+
+import numpy as np
+
+from smoothturn import go2
+from smoothturn.sim import MotorCommand, RobotState
+
+ENTRY_POINT_GROUP = "smoothturn.controllers"
+
+
+@dataclass
+class Commands:
+    """What the task tells a controller each control step, batch first.
+
+    ``lookahead_b (B, n, 3)``: the next n goals (Δx, Δy [m], Δθ [rad]) in the robot's yaw frame,
+    the last goal repeated (n = the controller's ``n_lookahead``); ``goals_w (B, G, 3)``: the whole
+    goal sequence in the world frame (x, y, yaw), padded by repeating the last goal;
+    ``num_goals (B,)``; ``k (B,)`` goals reached so far; ``time_left (B,)`` s until the episode's
+    time limit; ``episode_length (B,)`` s, the time limit.
+    """
+
+    lookahead_b: np.ndarray
+    goals_w: np.ndarray
+    num_goals: np.ndarray
+    k: np.ndarray
+    time_left: np.ndarray
+    episode_length: np.ndarray
+
+    def select(self, idx) -> "Commands":
+        return Commands(**{f.name: getattr(self, f.name)[idx] for f in fields(self)})
+
+
+class Controller(ABC):
+    """Base class of every controller (see the module docstring for the contract)."""
+
+    name: str = "controller"
+    control_dt: float = 0.02
+    batched: bool = True
+    n_lookahead: int = 1
+
+    def reset(self, env_ids: np.ndarray, commands: Commands, state: RobotState) -> None:
+        """Start new episodes in ``env_ids``; default: nothing to reset."""
+
+    @abstractmethod
+    def act(self, state: RobotState, commands: Commands) -> MotorCommand:
+        """Motor command ``(B, 12)`` per field for every env of ``state``."""
+
+    def episode_events(self, env_id: int) -> dict:
+        """Counters to store in that env's episode record (e.g. QP fallbacks); default none."""
+        return {}
+
+
+class Stand(Controller):
+    """PD to the SRDF standing pose (kp 60, kd 3): stays up, never moves."""
+
+    name = "stand"
+    kp, kd = 60.0, 3.0
+
+    def act(self, state: RobotState, commands: Commands) -> MotorCommand:
+        return MotorCommand.pd(np.tile(go2.DEFAULT_JOINT_POS, (state.num_envs, 1)), self.kp, self.kd)
+
+
+class Limp(Controller):
+    """Zero command: no torque at all, the robot collapses."""
+
+    name = "limp"
+
+    def act(self, state: RobotState, commands: Commands) -> MotorCommand:
+        return MotorCommand.zeros(state.num_envs)
+
+
+class UnknownControllerError(KeyError):
+    def __str__(self) -> str:
+        return self.args[0]
+
+
+#: Built-in controllers by short name → factory ``(arg: str | None) -> Controller``. Other modules
+#: add theirs with :func:`register`.
+BUILTINS: dict[str, Callable[[str | None], Controller]] = {
+    "stand": lambda arg=None: Stand(),
+    "limp": lambda arg=None: Limp(),
+}
+#: Names run by ``smoothturn eval`` when no --controller is given (in this order).
+DEFAULT_EVAL_CONTROLLERS: list[str] = []
+
+
+def register(name: str, factory: Callable[[str | None], Controller], default: bool = False) -> None:
+    """Add a built-in ``name``; ``default`` puts it in the default comparison."""
+    BUILTINS[name] = factory
+    if default and name not in DEFAULT_EVAL_CONTROLLERS:
+        DEFAULT_EVAL_CONTROLLERS.append(name)
+
+
+def _entry_points() -> dict[str, importlib.metadata.EntryPoint]:
+    return {ep.name: ep for ep in importlib.metadata.entry_points(group=ENTRY_POINT_GROUP)}
+
+
+def _load_builtin_modules() -> None:
+    """Import the modules that register the shipped controllers (policies, MPC) if present."""
+    for mod in ("smoothturn.controllers.policy", "smoothturn.controllers.mpc"):
+        try:
+            importlib.import_module(mod)
+        except ModuleNotFoundError as exc:
+            if exc.name != mod:
+                raise
+
+
+def available() -> list[str]:
+    """Names accepted by :func:`make`: built-ins and entry points (``module:Class`` works too)."""
+    _load_builtin_modules()
+    return sorted(set(BUILTINS) | set(_entry_points()))
+
+
+def make(spec: str) -> Controller:
+    """A controller from ``NAME``, ``NAME:ARG`` or ``module:Class`` (see module docstring)."""
+    _load_builtin_modules()
+    name, _, arg = spec.partition(":")
+    arg = arg or None
+    if name in BUILTINS:
+        return BUILTINS[name](arg)
+    eps = _entry_points()
+    if name in eps:
+        obj = eps[name].load()
+        return _instantiate(obj, arg, spec)
+    if arg is not None:
+        try:
+            module = importlib.import_module(name)
+        except ModuleNotFoundError:
+            module = None
+        if module is not None:
+            obj = getattr(module, arg, None)
+            if obj is None:
+                raise UnknownControllerError(f"module {name!r} has no attribute {arg!r} (from --controller {spec!r})")
+            return _instantiate(obj, None, spec)
+    raise UnknownControllerError(
+        f"unknown controller {spec!r}; available: {', '.join(available())} (or module:Class)")
+
+
+def _instantiate(obj, arg, spec) -> Controller:
+    ctrl = obj(arg) if arg is not None else obj()
+    if not isinstance(ctrl, Controller):
+        raise TypeError(f"--controller {spec!r} did not produce a smoothturn Controller (got {type(ctrl).__name__})")
+    return ctrl
