@@ -236,7 +236,7 @@ def train(task: str, out_dir: str | Path, num_envs: int = 1024, iterations: int 
             print_fn(f"it {it:5d} | {samples / 1e6:7.2f} M | {row['samples_per_s']:6d} sps "
                      f"(phys {phys:.1f}s env {row['env_s']:.1f}s upd {row['update_s']:.1f}s) | R {mean_ret:8.2f} | "
                      f"len {row['episode_length']:5.2f}s | goal {row['goal_success']:.3f} | fall {row['fall_rate']:.3f} | "
-                     f"c {env.curriculum.c:.2f} | std {float(alg.get_policy().output_std.mean()):.2f}", )
+                     f"c {env.curriculum.c:.2f} | std {float(alg.get_policy().output_std.detach().mean()):.2f}", )
             if time.time() - last_save > save_every_s:
                 save_checkpoint(ckpt_path, runner, env, it, samples, wall)
                 last_save = time.time()

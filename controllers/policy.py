@@ -1,0 +1,108 @@
+"""Learned policies as controllers: ``smoothturn`` and ``baseline`` (batched, TorchScript).
+
+A policy directory holds ``policy.pt`` (TorchScript: observation → action, normalizer inside) and
+``policy.json`` (metadata written by ``smoothturn train``: observation layout, n, gains, action
+scale, default joint positions, training thresholds). The shipped ones live in
+``assets/policies/<name>/``; ``--controller smoothturn:path/to/dir`` loads another one.
+"""
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+
+from smoothturn import go2
+from smoothturn.rl import obs as obs_mod
+from smoothturn.sim import MotorCommand, RobotState
+
+from .base import Commands, Controller, register
+
+ASSETS = Path(__file__).resolve().parent.parent / "assets" / "policies"
+
+
+class PolicyLoadError(ValueError):
+    """A policy directory that is missing, broken, or made for another observation layout."""
+
+
+class PolicyController(Controller):
+    """Runs an exported policy on B envs at once (50 Hz, PD kp 25 / kd 0.6, action scale 0.25)."""
+
+    batched = True
+
+    def __init__(self, path: str | Path, name: str = "policy", expected_task: str | None = None):
+        import torch
+
+        path = Path(path)
+        if path.is_file():
+            path = path.parent
+        pt, meta_path = path / "policy.pt", path / "policy.json"
+        if not pt.exists() or not meta_path.exists():
+            raise PolicyLoadError(f"{path}: expected policy.pt and policy.json (from `smoothturn train`)")
+        try:
+            meta = json.loads(meta_path.read_text())
+        except json.JSONDecodeError as exc:
+            raise PolicyLoadError(f"{meta_path}: invalid JSON ({exc})") from None
+        n = int(meta.get("n_lookahead", -1))
+        if meta.get("obs_layout") != [list(x) for x in obs_mod.layout(n)] or meta.get("obs_dim") != obs_mod.obs_dim(n):
+            raise PolicyLoadError(f"{meta_path}: observation layout {meta.get('obs_layout')} does not match this "
+                                  f"controller's layout for n={n} ({obs_mod.layout(n)}); retrain or export again")
+        for key, want in (("kp", obs_mod.KP), ("kd", obs_mod.KD), ("action_scale", obs_mod.ACTION_SCALE)):
+            if abs(float(meta.get(key, float("nan"))) - want) > 1e-9:
+                raise PolicyLoadError(f"{meta_path}: {key}={meta.get(key)} but this controller uses {want}")
+        if not np.allclose(meta.get("default_joint_pos", []), go2.DEFAULT_JOINT_POS):
+            raise PolicyLoadError(f"{meta_path}: default joint positions differ from smoothturn.go2.DEFAULT_JOINT_POS")
+        if expected_task is not None and meta.get("task") != expected_task:
+            raise PolicyLoadError(f"{meta_path}: a {meta.get('task')!r} policy, expected {expected_task!r}")
+        try:
+            self.net = torch.jit.load(str(pt), map_location="cpu").eval()
+        except Exception as exc:  # noqa: BLE001 - torch raises many kinds
+            raise PolicyLoadError(f"{pt}: cannot load TorchScript policy ({exc})") from None
+        self.meta = meta
+        self.path = path
+        self.name = name
+        self.n_lookahead = n
+        self.control_dt = float(meta.get("control_dt", 0.02))
+        self.action_clip = float(meta.get("action_clip", 5.0))
+        self._torch = torch
+        self._last_action = np.zeros((0, 12))
+        self._last_contact = np.zeros((0, 4), dtype=bool)
+
+    def _ensure(self, B: int) -> None:
+        if self._last_action.shape[0] != B:
+            self._last_action = np.zeros((B, 12))
+            self._last_contact = np.zeros((B, 4), dtype=bool)
+
+    def reset(self, env_ids, commands: Commands, state: RobotState) -> None:
+        self._ensure(state.num_envs)
+        self._last_action[env_ids] = 0.0
+        self._last_contact[env_ids] = state.foot_contact[env_ids]
+
+    def observation(self, state: RobotState, commands: Commands) -> np.ndarray:
+        """The policy's ``(B, 47 + 3n)`` observation (see :mod:`smoothturn.rl.obs`)."""
+        self._ensure(state.num_envs)
+        contact = state.foot_contact | self._last_contact
+        t_left = np.clip(commands.time_left / np.maximum(commands.episode_length, 1e-9), 0.0, 1.0)
+        return obs_mod.policy_observation(contact, state.base_ang_vel_b, state.projected_gravity_b, state.joint_pos,
+                                          state.joint_vel, self._last_action, t_left,
+                                          commands.lookahead_b[:, :self.n_lookahead])
+
+    def act(self, state: RobotState, commands: Commands) -> MotorCommand:
+        obs = self.observation(state, commands)
+        with self._torch.inference_mode():
+            a = self.net(self._torch.from_numpy(obs)).numpy().astype(np.float64)
+        a = np.clip(a, -self.action_clip, self.action_clip)
+        self._last_action = a
+        self._last_contact = state.foot_contact.copy()
+        return MotorCommand.pd(obs_mod.action_to_targets(a), obs_mod.KP, obs_mod.KD)
+
+
+def _factory(name: str):
+    def make(arg: str | None = None) -> PolicyController:
+        path = Path(arg) if arg else ASSETS / name
+        return PolicyController(path, name=name if not arg else f"{name}:{arg}")
+    return make
+
+
+for _name in ("smoothturn", "baseline"):
+    register(_name, _factory(_name), default=(ASSETS / _name / "policy.pt").exists())

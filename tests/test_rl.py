@@ -1,0 +1,138 @@
+"""RL side: observation layout, reward terms, training smoke run, resume, export/load round trip."""
+import json
+import math
+
+import numpy as np
+import pytest
+import torch
+
+from smoothturn import go2
+from smoothturn.controllers import Commands
+from smoothturn.controllers.policy import PolicyController, PolicyLoadError
+from smoothturn.rl import env as env_mod
+from smoothturn.rl import obs as obs_mod
+from smoothturn.rl.env import EnvConfig, NavEnv
+from smoothturn.rl.train import PPOConfig, train
+
+SMALL_PPO = PPOConfig(num_steps_per_env=4, num_learning_epochs=1, num_mini_batches=1, hidden_dims=(32, 32))
+
+
+def test_observation_layout_dims():
+    assert obs_mod.obs_dim(2) == 53 and obs_mod.obs_dim(1) == 50
+    assert sum(s for _, s in obs_mod.layout(2)) == 53
+    env = NavEnv(EnvConfig.for_task("baseline", num_envs=4))
+    assert env.get_observations()["policy"].shape == (4, 50)
+    env = NavEnv(EnvConfig.for_task("smoothturn", num_envs=4, obs_noise=False))
+    o = env.get_observations()["policy"].numpy()
+    assert o.shape == (4, 53)
+    st = env.state
+    # Independent reconstruction of each block from the raw state.
+    np.testing.assert_allclose(o[:, 4:7], st.base_ang_vel_b * 0.25, atol=1e-6)
+    np.testing.assert_allclose(o[:, 7:10], st.projected_gravity_b, atol=1e-6)
+    np.testing.assert_allclose(o[:, 10:22], st.joint_pos - go2.DEFAULT_JOINT_POS, atol=1e-6)
+    np.testing.assert_allclose(o[:, 22:34], st.joint_vel * 0.05, atol=1e-6)
+    np.testing.assert_allclose(o[:, 34:46], 0.0)
+    goals = env.tracker.goals_w
+    pose = st.pose_w
+    for b in range(4):
+        c, s = math.cos(pose[b, 2]), math.sin(pose[b, 2])
+        d = goals[b, 0, :2] - pose[b, :2]
+        np.testing.assert_allclose(o[b, 47:49], [c * d[0] + s * d[1], -s * d[0] + c * d[1]], atol=1e-5)
+
+
+def test_controller_observation_matches_training_observation():
+    """The deployed controller builds exactly the env's (noise-free) observation for the same state."""
+    env = NavEnv(EnvConfig.for_task("smoothturn", num_envs=3, obs_noise=False))
+    for _ in range(3):
+        env.step(torch.zeros(3, 12))
+    ctrl = PolicyController.__new__(PolicyController)
+    ctrl.n_lookahead = 2
+    ctrl._last_action = env.actions.copy()
+    ctrl._last_contact = env.last_contact.copy()
+    st = env.state
+    # controller's previous contact = env's contact one step earlier: rebuild from env memory
+    t_left = 1.0 - env.episode_length_buf.numpy() / env.max_episode_length
+    cmd = Commands(lookahead_b=env.tracker.lookahead(st.pose_w), goals_w=env.tracker.goals_w,
+                   num_goals=env.tracker.num_goals, k=env.tracker.k, time_left=t_left * 8.0,
+                   episode_length=np.full(3, 8.0))
+    ctrl._last_contact = np.zeros((3, 4), dtype=bool)
+    env.last_contact = np.zeros((3, 4), dtype=bool)
+    expected = env._compute_obs(st)["critic"].numpy()
+    np.testing.assert_allclose(ctrl.observation(st, cmd), expected, atol=1e-6)
+
+
+def test_reward_terms_on_hand_made_states():
+    q0 = go2.DEFAULT_JOINT_POS[None]
+    assert env_mod.r_torques(np.full((1, 12), 2.0))[0] == pytest.approx(48.0)
+    assert env_mod.r_orientation(np.array([[0.0, 0.0, -1.0]]))[0] == 0.0
+    assert env_mod.r_orientation(np.array([[0.6, 0.0, -0.8]]))[0] == pytest.approx(0.36)
+    # progress: moving straight at the goal at 1.5 m/s → 1.5; away → -1.5; capped at 3
+    pose = np.zeros((3, 3))
+    goal = np.array([[2.0, 0, 0]] * 3)
+    v = np.array([[1.5, 0, 0], [-1.5, 0, 0], [9.0, 0, 0]])
+    np.testing.assert_allclose(env_mod.r_progress(v, pose, goal), [1.5, -1.5, 3.0])
+    # joint limits: 0.1 rad beyond the upper soft limit on one joint
+    lo, hi = np.full(12, -1.0), np.full(12, 1.0)
+    q = np.zeros((1, 12))
+    q[0, 3] = 1.1
+    assert env_mod.r_joint_pos_limits(q, lo, hi)[0] == pytest.approx(0.1)
+    assert env_mod.r_no_contact(np.array([[False] * 4, [True, False, False, False]])).tolist() == [1.0, 0.0]
+    assert env_mod.r_stall(np.array([0.05, 0.05, 1.0]), np.zeros(3), np.array([3.0, 1.0, 3.0])).tolist() == [1, 0, 0]
+    assert env_mod.r_stand(q0 + 0.1, np.array([0.1]), np.array([0.1]))[0] == pytest.approx(1.2)
+    assert env_mod.r_stand(q0 + 0.1, np.array([1.0]), np.array([0.1]))[0] == 0.0
+    # agility: 4.5 m/s forward toward a far goal → 1; inside 0.5 m → 1; facing away → 0
+    vb = np.array([[4.5, 0, 0], [0.0, 0, 0], [4.5, 0, 0]])
+    np.testing.assert_allclose(env_mod.r_agility(vb, np.array([0.0, 0.0, 3.0]), np.array([3.0, 0.2, 3.0])), [1, 1, 0])
+
+
+def test_env_rewards_finite_and_falls_terminate():
+    env = NavEnv(EnvConfig.for_task("smoothturn", num_envs=8))
+    done_any = False
+    for _ in range(60):  # limp-ish large random actions → falls and resets
+        _, r, d, ex = env.step(torch.randn(8, 12) * 3)
+        assert torch.isfinite(r).all()
+        done_any |= bool(d.any())
+    assert done_any and not env.state.fallen.all()
+
+
+def test_train_resume_export_roundtrip(tmp_path):
+    out = tmp_path / "run"
+    s1 = train("smoothturn", out, num_envs=16, iterations=2, ppo=SMALL_PPO, nthread=1, print_fn=lambda s: None)
+    assert s1["iterations"] == 2 and (out / "checkpoint.pt").exists()
+    ck = torch.load(out / "checkpoint.pt", weights_only=False)
+    ck["curriculum"]["c"] = 0.35  # pretend the curriculum had advanced: resume must restore it
+    torch.save(ck, out / "checkpoint.pt")
+    s2 = train("smoothturn", out, num_envs=16, iterations=1, ppo=SMALL_PPO, nthread=1, resume=True,
+               print_fn=lambda s: None)
+    assert s2["iterations"] == 3 and s2["samples"] == 3 * 4 * 16
+    assert 0.3 <= s2["curriculum_c"] <= 0.4
+    rows = (out / "progress.csv").read_text().strip().splitlines()
+    assert len(rows) == 1 + 3
+    meta = json.loads((out / "policy.json").read_text())
+    assert meta["obs_dim"] == 53 and meta["n_lookahead"] == 2 and meta["kp"] == 25.0
+    assert (out / "training_curve.png").exists()
+
+    # Export/load round trip: the controller's actions equal the checkpoint's actor (deterministic).
+    from rsl_rl.runners import OnPolicyRunner
+    env = NavEnv(EnvConfig.for_task("smoothturn", num_envs=5, obs_noise=False))
+    runner = OnPolicyRunner(env, SMALL_PPO.to_rsl_rl(), log_dir=None, device="cpu")
+    runner.alg.load(torch.load(out / "checkpoint.pt", weights_only=False), None, True)
+    actor = runner.alg.get_policy().eval()
+    obs = env.get_observations()
+    with torch.inference_mode():
+        a_ckpt = actor(obs).numpy()
+    ctrl = PolicyController(out)
+    with torch.inference_mode():
+        a_exp = ctrl.net(obs["policy"]).numpy()
+    np.testing.assert_allclose(a_exp, a_ckpt, atol=1e-5)
+
+    # A policy for another observation layout is refused with a clear error.
+    meta["n_lookahead"] = 1
+    (out / "policy.json").write_text(json.dumps(meta))
+    with pytest.raises(PolicyLoadError, match="observation layout"):
+        PolicyController(out)
+
+
+def test_resume_without_checkpoint_is_clear(tmp_path):
+    with pytest.raises(FileNotFoundError, match="no checkpoint"):
+        train("baseline", tmp_path / "none", num_envs=4, iterations=1, ppo=SMALL_PPO, resume=True)
