@@ -1,0 +1,233 @@
+"""Convex MPC on single-rigid-body dynamics (Di Carlo et al. 2018), built with CasADi, solved by proxsuite.
+
+State ``x (13,)`` in the world frame: roll, pitch, yaw [rad]; CoM position [m]; angular velocity
+[rad/s]; CoM velocity [m/s]; and a constant 1 that carries gravity. Input ``u (12,)``: ground
+reaction force on each foot (FL, FR, RL, RR) × (x, y, z) [N], world frame.
+
+Continuous dynamics, linearized about the reference yaw ψ_k of each horizon step (small roll/pitch):
+
+    d(rpy)/dt = Rz(ψ_k)ᵀ ω,  dp/dt = v,
+    dω/dt = I_w⁻¹ Σ r_i × f_i  (I_w = Rz(ψ_k) I_b Rz(ψ_k)ᵀ, r_i foot − CoM),  dv/dt = Σ f_i / m + g,
+
+discretized by forward Euler at ``MPCConfig.dt``. The QP is *condensed*: the states are eliminated,
+``X = Sx x0 + Su U``, and the decision variables are the ``12 N`` forces only:
+
+    min_U  ½ Uᵀ H U + gᵀ U,   H = Suᵀ Q Su + α I,   g = Suᵀ Q (Sx x0 − X_ref)
+    s.t.   |f_x|, |f_y| ≤ μ f_z   (friction pyramid, 4 rows per foot and step, constant matrix C)
+           fz_min ≤ f_z ≤ fz_max on stance legs, f = 0 on swing legs (box bounds per step)
+
+One CasADi ``Function`` maps (x0, X_ref, foot lever arms, reference yaws, weights) to (H, g);
+proxsuite's dense solver is initialised once and then updated and warm-started with the previous
+solution shifted by one step.
+
+Failure handling (:meth:`ConvexMPC.solve`): if the solver does not report ``PROXQP_SOLVED`` (or
+returns non-finite forces or violates the constraints by more than 1 N), the previous solution
+shifted by one step is used, masked to the current contact schedule and clipped to the bounds;
+when there is none, the static stance ``m g / n_stance`` on every stance foot. Both are counted
+(``fail_count``, ``fallback_shift_count``, ``fallback_static_count``).
+"""
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+
+import casadi as ca
+import numpy as np
+import proxsuite
+
+GRAVITY = 9.81
+NX, NU = 13, 12
+
+
+@dataclass(frozen=True)
+class MPCConfig:
+    """Convex MPC settings (defaults: horizon 10 × 0.03 s = 0.3 s, one trot period)."""
+
+    horizon: int = 10  #: number of steps N
+    dt: float = 0.03  #: step [s]
+    mu: float = 0.6  #: friction coefficient of the pyramid
+    fz_min: float = 0.0  #: minimum normal force on a stance foot [N]
+    fz_max: float = 150.0  #: maximum normal force [N]
+    #: state weights for (roll, pitch, yaw, x, y, z, ωx, ωy, ωz, vx, vy, vz)
+    q_weights: tuple = (50.0, 50.0, 30.0, 20.0, 20.0, 200.0, 1.0, 1.0, 1.0, 5.0, 5.0, 1.0)
+    alpha: float = 1e-5  #: force regularization
+    eps_abs: float = 1e-4  #: proxsuite absolute tolerance
+    max_iter: int = 200
+
+
+def _skew(v):
+    return ca.vertcat(ca.horzcat(0, -v[2], v[1]), ca.horzcat(v[2], 0, -v[0]), ca.horzcat(-v[1], v[0], 0))
+
+
+def build_qp_function(mass: float, inertia_b: np.ndarray, cfg: MPCConfig) -> ca.Function:
+    """CasADi function ``(x0 (13,), xref (13, N), r (12, N), yaw (N,), q (13,), alpha) -> (H, g)``.
+
+    ``r[:, k]`` are the four foot positions relative to the CoM (world frame) at step k; ``yaw[k]``
+    the yaw used to linearize step k.
+    """
+    N, dt = cfg.horizon, cfg.dt
+    x0 = ca.MX.sym("x0", NX)
+    xref = ca.MX.sym("xref", NX, N)
+    r = ca.MX.sym("r", 12, N)
+    yaw = ca.MX.sym("yaw", N)
+    qw = ca.MX.sym("q", NX)
+    alpha = ca.MX.sym("alpha")
+    I_inv = np.linalg.inv(inertia_b)
+    rows, xs = [], []
+    prev, xk = None, x0
+    for k in range(N):
+        c, s = ca.cos(yaw[k]), ca.sin(yaw[k])
+        Rz = ca.vertcat(ca.horzcat(c, -s, 0), ca.horzcat(s, c, 0), ca.horzcat(0, 0, 1))
+        A = ca.MX.eye(NX)
+        A[0:3, 6:9] = Rz.T * dt
+        A[3:6, 9:12] = ca.MX.eye(3) * dt
+        A[11, 12] = -GRAVITY * dt
+        Iw_inv = Rz @ I_inv @ Rz.T
+        B = ca.MX(NX, NU)
+        for i in range(4):
+            B[6:9, 3 * i:3 * i + 3] = Iw_inv @ _skew(r[3 * i:3 * i + 3, k]) * dt
+            B[9:12, 3 * i:3 * i + 3] = ca.MX.eye(3) * (dt / mass)
+        if prev is None:
+            row = ca.horzcat(B, ca.MX(NX, NU * (N - 1)))
+        else:
+            row = ca.horzcat(A @ prev[:, :NU * k], B, ca.MX(NX, NU * (N - k - 1)))
+        xk = A @ xk
+        rows.append(row)
+        xs.append(xk)
+        prev = row
+    Su = ca.vertcat(*rows)
+    Sx = ca.vertcat(*xs)
+    qb = ca.repmat(qw, N, 1)
+    W = Su * ca.repmat(ca.sqrt(qb), 1, NU * N)
+    H = W.T @ W + alpha * ca.MX.eye(NU * N)
+    g = Su.T @ (qb * (Sx - ca.vec(xref)))
+    return ca.Function("srb_condensed_qp", [x0, xref, r, yaw, qw, alpha], [ca.densify(H), g],
+                       ["x0", "xref", "r", "yaw", "q", "alpha"], ["H", "g"])
+
+
+def friction_pyramid(mu: float, horizon: int) -> np.ndarray:
+    """``(16 N, 12 N)`` matrix C with ``C U ≤ 0`` ⇔ ``|f_x|, |f_y| ≤ μ f_z`` for every foot and step."""
+    blk = np.array([[1, 0, -mu], [-1, 0, -mu], [0, 1, -mu], [0, -1, -mu]], dtype=float)
+    return np.kron(np.eye(4 * horizon), blk)
+
+
+class ConvexMPC:
+    """Condensed SRB MPC: ``solve(x0, xref, r, yaw, contacts) -> forces (N, 4, 3)``."""
+
+    def __init__(self, mass: float, inertia_b: np.ndarray, cfg: MPCConfig = MPCConfig()):
+        self.cfg = cfg
+        self.mass = float(mass)
+        self.inertia_b = np.asarray(inertia_b, dtype=float)
+        self.fun = build_qp_function(self.mass, self.inertia_b, cfg)
+        N = cfg.horizon
+        self.n = NU * N
+        self.C = friction_pyramid(cfg.mu, N)
+        self.l = np.full(self.C.shape[0], -1e20)
+        self.u = np.zeros(self.C.shape[0])
+        self.q = np.r_[np.asarray(cfg.q_weights, dtype=float), 0.0]
+        self.qp = None
+        self.prev_u: np.ndarray | None = None
+        self.prev_contacts: np.ndarray | None = None
+        self.solve_times: list[float] = []  #: seconds per proxsuite solve (the QP only)
+        self.build_times: list[float] = []  #: seconds per CasADi matrix evaluation
+        self.fail_count = 0
+        self.fallback_shift_count = 0
+        self.fallback_static_count = 0
+        self.last_status = "not run"
+
+    def reset(self) -> None:
+        self.prev_u = None
+        self.prev_contacts = None
+
+    def bounds(self, contacts: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Box bounds ``(12 N,)`` for a contact schedule ``(N, 4)`` (1 stance, 0 swing)."""
+        c = np.asarray(contacts, dtype=float).reshape(-1, 4, 1)
+        cfg = self.cfg
+        hi = np.array([cfg.mu * cfg.fz_max, cfg.mu * cfg.fz_max, cfg.fz_max])
+        lo = np.array([-cfg.mu * cfg.fz_max, -cfg.mu * cfg.fz_max, cfg.fz_min])
+        return (c * lo).reshape(-1), (c * hi).reshape(-1)
+
+    def matrices(self, x0, xref, r, yaw):
+        H, g = self.fun(x0, xref, r, yaw, self.q, self.cfg.alpha)
+        return np.asarray(H), np.asarray(g).reshape(-1)
+
+    def solve(self, x0: np.ndarray, xref: np.ndarray, r: np.ndarray, yaw: np.ndarray,
+              contacts: np.ndarray) -> tuple[np.ndarray, bool]:
+        """Forces ``(N, 4, 3)`` [N, world] and whether the QP was solved (False: fallback used).
+
+        ``x0 (13,)``, ``xref (13, N)``, ``r (12, N)`` foot − CoM [m, world], ``yaw (N,)``,
+        ``contacts (N, 4)`` bool stance schedule.
+        """
+        N = self.cfg.horizon
+        contacts = np.asarray(contacts, dtype=bool).reshape(N, 4)
+        t0 = time.perf_counter()
+        H, g = self.matrices(x0, xref, r, yaw)
+        lb, ub = self.bounds(contacts)
+        t1 = time.perf_counter()
+        self.build_times.append(t1 - t0)
+        ok = False
+        try:
+            if not (np.isfinite(H).all() and np.isfinite(g).all()):
+                raise FloatingPointError("non-finite QP matrices")
+            if self.qp is None:
+                self.qp = proxsuite.proxqp.dense.QP(self.n, 0, self.C.shape[0], True)
+                self.qp.settings.eps_abs = self.cfg.eps_abs
+                self.qp.settings.eps_rel = 0.0
+                self.qp.settings.max_iter = self.cfg.max_iter
+                self.qp.settings.initial_guess = proxsuite.proxqp.InitialGuess.WARM_START
+                self.qp.init(H, g, None, None, self.C, self.l, self.u, lb, ub)
+            else:
+                self.qp.update(H=H, g=g, l_box=lb, u_box=ub)
+            x_ws = self._shifted(contacts)
+            t1 = time.perf_counter()
+            if x_ws is None:
+                self.qp.solve(self._static(contacts).reshape(-1), None, None)
+            else:
+                self.qp.solve(x_ws.reshape(-1), None, None)
+            self.solve_times.append(time.perf_counter() - t1)
+            res = self.qp.results
+            status = res.info.status
+            self.last_status = str(status).split(".")[-1]
+            U = np.array(res.x)
+            ok = (status == proxsuite.proxqp.QPSolverOutput.PROXQP_SOLVED and np.isfinite(U).all()
+                  and self._violation(U, lb, ub) < 1.0)
+        except Exception as exc:  # solver failure of any kind → fallback below
+            self.last_status = f"error: {exc}"
+        if ok:
+            forces = U.reshape(N, 4, 3)
+        else:
+            self.fail_count += 1
+            forces = self._fallback(contacts, lb, ub)
+        self.prev_u = forces.copy()
+        return forces, ok
+
+    def _violation(self, U, lb, ub) -> float:
+        cu = self.C @ U
+        return float(max(np.max(cu - self.u, initial=0.0), np.max(lb - U, initial=0.0), np.max(U - ub, initial=0.0)))
+
+    def _shifted(self, contacts):
+        if self.prev_u is None:
+            return None
+        u = np.concatenate([self.prev_u[1:], self.prev_u[-1:]], axis=0)
+        return u * contacts[:, :, None]
+
+    def _static(self, contacts):
+        n = contacts.sum(1, keepdims=True).clip(1)
+        f = np.zeros((self.cfg.horizon, 4, 3))
+        f[:, :, 2] = contacts * self.mass * GRAVITY / n
+        return f
+
+    def _fallback(self, contacts, lb, ub) -> np.ndarray:
+        """Previous solution shifted (masked to the contacts, clipped to bounds), else static stance."""
+        shifted = self._shifted(contacts)
+        if shifted is not None and np.isfinite(shifted).all() and shifted[0, :, 2].sum() > 0.3 * self.mass * GRAVITY:
+            self.fallback_shift_count += 1
+            f = np.clip(shifted.reshape(-1), lb, ub).reshape(shifted.shape)
+        else:
+            self.fallback_static_count += 1
+            f = np.clip(self._static(contacts).reshape(-1), lb, ub).reshape(-1, 4, 3)
+        # project onto the pyramid: shrink tangential components where needed
+        fz = f[..., 2:3]
+        tang = f[..., :2]
+        f[..., :2] = np.clip(tang, -self.cfg.mu * fz, self.cfg.mu * fz)
+        return f
