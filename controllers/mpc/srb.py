@@ -28,6 +28,8 @@ when there is none, the static stance ``m g / n_stance`` on every stance foot. B
 """
 from __future__ import annotations
 
+import ctypes
+import functools
 import time
 from dataclasses import dataclass
 
@@ -37,6 +39,21 @@ import proxsuite
 
 GRAVITY = 9.81
 NX, NU = 13, 12
+
+
+@functools.cache
+def single_thread_openmp() -> bool:
+    """Limit the system libgomp (proxsuite's OpenMP runtime) to one thread.
+
+    proxsuite's wheels link ``libgomp.so.1``; its parallel regions spin-wait for their threads, and
+    on a loaded machine (two cores shared with a training run) that made a 0.3 ms solve take
+    30-100 ms. The MPC QP is small: one thread is the fastest. Returns whether the call succeeded.
+    """
+    try:
+        ctypes.CDLL("libgomp.so.1").omp_set_num_threads(1)
+        return True
+    except (OSError, AttributeError):
+        return False
 
 
 @dataclass(frozen=True)
@@ -115,6 +132,7 @@ class ConvexMPC:
     """Condensed SRB MPC: ``solve(x0, xref, r, yaw, contacts) -> forces (N, 4, 3)``."""
 
     def __init__(self, mass: float, inertia_b: np.ndarray, cfg: MPCConfig = MPCConfig()):
+        single_thread_openmp()
         self.cfg = cfg
         self.mass = float(mass)
         self.inertia_b = np.asarray(inertia_b, dtype=float)
@@ -128,7 +146,8 @@ class ConvexMPC:
         self.qp = None
         self.prev_u: np.ndarray | None = None
         self.prev_contacts: np.ndarray | None = None
-        self.solve_times: list[float] = []  #: seconds per proxsuite solve (the QP only)
+        self.solve_times: list[float] = []  #: wall seconds per proxsuite solve (the QP only)
+        self.solve_cpu_times: list[float] = []  #: CPU seconds of this thread per solve
         self.build_times: list[float] = []  #: seconds per CasADi matrix evaluation
         self.fail_count = 0
         self.fallback_shift_count = 0
@@ -180,11 +199,13 @@ class ConvexMPC:
                 self.qp.update(H=H, g=g, l_box=lb, u_box=ub)
             x_ws = self._shifted(contacts)
             t1 = time.perf_counter()
+            c1 = time.thread_time()
             if x_ws is None:
                 self.qp.solve(self._static(contacts).reshape(-1), None, None)
             else:
                 self.qp.solve(x_ws.reshape(-1), None, None)
             self.solve_times.append(time.perf_counter() - t1)
+            self.solve_cpu_times.append(time.thread_time() - c1)
             res = self.qp.results
             status = res.info.status
             self.last_status = str(status).split(".")[-1]
