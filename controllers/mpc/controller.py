@@ -49,6 +49,10 @@ class MPCControllerConfig:
     yaw_rate_max: float = 2.5  #: planner yaw rate limit [rad/s]
     yaw_acc_max: float = 8.0  #: planner yaw acceleration limit [rad/s²]
     max_pos_error: float = 0.25  #: reference position clipped to this distance from the robot [m]
+    #: the yaw reference is the planner's yaw this many seconds ahead [s]. The planner
+    #: time-synchronizes yaw with the position, so after a sharp corner the heading lags the path
+    #: and the robot would trot sideways at > 1 m/s; leading the yaw turns it into the new segment.
+    yaw_preview: float = 0.3
     stand_when_idle: bool = True  #: stand (no stepping) when the reference is at rest
     always_trot: bool = False  #: never stand (tests)
     #: MPC inertia = trunk inertia + this fraction of (composite − trunk). With the feet on the
@@ -169,7 +173,11 @@ class MPCController(Controller):
                 if commands is not None and hasattr(self._planner, "update"):
                     self._planner.update(t, self._planar_state(state), int(commands.k[0]))
                 ref = self._planner.sample_horizon(t, dt, N + 1)
-                pos, vel = np.asarray(ref.pos, dtype=float), np.asarray(ref.vel, dtype=float)
+                pos, vel = np.array(ref.pos, dtype=float), np.array(ref.vel, dtype=float)
+                if self.cfg.yaw_preview > 0:  # heading leads the planner's yaw (see config)
+                    ahead = self._planner.sample_horizon(t + self.cfg.yaw_preview, dt, N + 1)
+                    pos[:, 2] = np.asarray(ahead.pos, dtype=float)[:, 2]
+                    vel[:, 2] = np.asarray(ahead.vel, dtype=float)[:, 2]
                 if np.isfinite(pos).all() and np.isfinite(vel).all():
                     return pos, vel
                 raise FloatingPointError("non-finite reference")

@@ -22,7 +22,7 @@ solution shifted by one step.
 
 Failure handling (:meth:`ConvexMPC.solve`): if the solver does not report ``PROXQP_SOLVED`` (or
 returns non-finite forces or violates the constraints by more than 1 N), the previous solution
-shifted by one step is used, masked to the current contact schedule and clipped to the bounds;
+shifted by one step is used (after one cold-started retry), masked to the current contact schedule and clipped to the bounds;
 when there is none, the static stance ``m g / n_stance`` on every stance foot. Both are counted
 (``fail_count``, ``fallback_shift_count``, ``fallback_static_count``).
 """
@@ -149,7 +149,8 @@ class ConvexMPC:
         self.solve_times: list[float] = []  #: wall seconds per proxsuite solve (the QP only)
         self.solve_cpu_times: list[float] = []  #: CPU seconds of this thread per solve
         self.build_times: list[float] = []  #: seconds per CasADi matrix evaluation
-        self.fail_count = 0
+        self.fail_count = 0  #: solves that ended in the fallback
+        self.retry_count = 0  #: warm-started solves that failed and were retried cold
         self.fallback_shift_count = 0
         self.fallback_static_count = 0
         self.last_status = "not run"
@@ -206,12 +207,13 @@ class ConvexMPC:
                 self.qp.solve(x_ws.reshape(-1), None, None)
             self.solve_times.append(time.perf_counter() - t1)
             self.solve_cpu_times.append(time.thread_time() - c1)
-            res = self.qp.results
-            status = res.info.status
-            self.last_status = str(status).split(".")[-1]
-            U = np.array(res.x)
-            ok = (status == proxsuite.proxqp.QPSolverOutput.PROXQP_SOLVED and np.isfinite(U).all()
-                  and self._violation(U, lb, ub) < 1.0)
+            ok, U = self._check(lb, ub)
+            if not ok:  # a warm start can stall proxsuite: one cold retry before the fallback
+                self.retry_count += 1
+                self.qp.settings.initial_guess = proxsuite.proxqp.InitialGuess.NO_INITIAL_GUESS
+                self.qp.solve()
+                self.qp.settings.initial_guess = proxsuite.proxqp.InitialGuess.WARM_START
+                ok, U = self._check(lb, ub)
         except Exception as exc:  # solver failure of any kind → fallback below
             self.last_status = f"error: {exc}"
         if ok:
@@ -221,6 +223,15 @@ class ConvexMPC:
             forces = self._fallback(contacts, lb, ub)
         self.prev_u = forces.copy()
         return forces, ok
+
+    def _check(self, lb, ub):
+        res = self.qp.results
+        status = res.info.status
+        self.last_status = str(status).split(".")[-1]
+        U = np.array(res.x)
+        ok = (status == proxsuite.proxqp.QPSolverOutput.PROXQP_SOLVED and np.isfinite(U).all()
+              and self._violation(U, lb, ub) < 1.0)
+        return ok, U
 
     def _violation(self, U, lb, ub) -> float:
         cu = self.C @ U
