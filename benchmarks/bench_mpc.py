@@ -1,0 +1,119 @@
+"""Convex-MPC benchmark: QP solve time, controller + simulation cost, top speed, turn rate, tracks.
+
+    /work/venv/bin/python benchmarks/bench_mpc.py            # speed, turn, timings (~1 min)
+    /work/venv/bin/python benchmarks/bench_mpc.py --tracks 32  # + SR on the four paper tracks
+
+Everything runs in one thread (the simulation with ``nthread=1``, proxsuite's OpenMP limited to one
+thread). Costs are CPU seconds of this process (``time.process_time``), so they stay meaningful on
+a shared machine; wall-clock figures are printed beside them.
+
+* straight trot: constant-twist reference at ``--speed`` m/s (1 s ramp), 11 s; the figure is the
+  lowest 1-s-window mean forward speed over the last 10 s, and whether it fell.
+* turn in place: yaw-rate reference ``--yaw-rate`` rad/s for 5 s; mean yaw rate of the last 3 s.
+* QP: proxsuite solve time (thread CPU time) of every MPC step in both runs: median and p99,
+  plus the CasADi matrix evaluation time.
+* cost per simulated second: controller + simulation CPU time / simulated time (real-time factor
+  = its inverse).
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import time
+
+import numpy as np
+
+from smoothturn.controllers.base import Commands
+from smoothturn.controllers.mpc import MPCController, MPCControllerConfig
+from smoothturn.controllers.mpc.reference import TwistReference
+from smoothturn.sim import SimConfig, Simulation
+
+
+def _commands():
+    g = np.zeros((1, 1, 3))
+    return Commands(np.zeros((1, 1, 3)), g, np.array([1]), np.array([0]), np.array([99.0]), np.array([99.0]))
+
+
+def run_twist(vx: float, yaw_rate: float, seconds: float):
+    """Simulate the MPC on a constant-twist reference; returns a log and the controller."""
+    ctrl = MPCController(MPCControllerConfig(always_trot=True))
+    sim = Simulation(1, SimConfig(dt=0.005, decimation=1, nthread=1), seed=0)
+    st = sim.reset()
+    cm = _commands()
+    ctrl.reset(np.array([0]), cm, st)
+    ctrl.set_planner(TwistReference(vx, 0.0, yaw_rate, ramp=1.0))
+    log = []
+    fell = False
+    c0, w0 = time.process_time(), time.perf_counter()
+    for _ in range(int(round(seconds / ctrl.control_dt))):
+        st = sim.step(ctrl.act(st, cm))
+        log.append((st.time[0], st.base_lin_vel_b[0, 0], st.yaw_rate[0], st.base_pos_w[0, 2]))
+        if st.fallen[0]:
+            fell = True
+            break
+    cpu, wall = time.process_time() - c0, time.perf_counter() - w0
+    return np.array(log), ctrl, fell, cpu, wall
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--speed", type=float, default=2.0, help="straight-trot reference speed [m/s]")
+    ap.add_argument("--yaw-rate", type=float, default=2.5, help="turn-in-place reference [rad/s]")
+    ap.add_argument("--tracks", type=int, default=0, help="episodes per paper track (0: skip)")
+    ap.add_argument("--json", action="store_true", help="print one JSON line at the end")
+    args = ap.parse_args(argv)
+    out = {}
+
+    log, c1, fell1, cpu1, wall1 = run_twist(args.speed, 0.0, 11.0)
+    t, vx = log[:, 0], log[:, 1]
+    win = [vx[(t >= a) & (t < a + 1.0)].mean() for a in np.arange(1.0, t[-1] - 0.999, 0.5)]
+    out["straight"] = dict(ref_speed=args.speed, fell=fell1, seconds=float(t[-1]),
+                           mean_speed_last10=float(vx[t >= t[-1] - 10].mean()), min_1s_window=float(min(win)))
+    print(f"straight trot, ref {args.speed} m/s: {'FELL' if fell1 else 'up'} for {t[-1]:.1f} s; "
+          f"mean forward speed (last 10 s) {out['straight']['mean_speed_last10']:.2f} m/s, "
+          f"lowest 1-s window {out['straight']['min_1s_window']:.2f} m/s")
+
+    log2, c2, fell2, cpu2, wall2 = run_twist(0.0, args.yaw_rate, 5.0)
+    t2, wz = log2[:, 0], log2[:, 2]
+    out["turn"] = dict(ref_yaw_rate=args.yaw_rate, fell=fell2, mean_yaw_rate_last3=float(wz[t2 >= t2[-1] - 3].mean()))
+    print(f"turn in place, ref {args.yaw_rate} rad/s: {'FELL' if fell2 else 'up'}; "
+          f"mean yaw rate (last 3 s) {out['turn']['mean_yaw_rate_last3']:.2f} rad/s")
+
+    qp = np.array(c1.mpc.solve_cpu_times + c2.mpc.solve_cpu_times) * 1e3
+    qpw = np.array(c1.mpc.solve_times + c2.mpc.solve_times) * 1e3
+    build = np.array(c1.mpc.build_times + c2.mpc.build_times) * 1e3
+    sim_s = float(t[-1] + t2[-1])
+    cpu = cpu1 + cpu2
+    out["qp"] = dict(n=int(qp.size), median_ms=float(np.median(qp)), p99_ms=float(np.percentile(qp, 99)),
+                     wall_median_ms=float(np.median(qpw)), wall_p99_ms=float(np.percentile(qpw, 99)),
+                     build_median_ms=float(np.median(build)),
+                     failures=int(c1.mpc.fail_count + c2.mpc.fail_count))
+    out["cost"] = dict(cpu_s_per_sim_s=cpu / sim_s, realtime_factor_cpu=sim_s / cpu,
+                       realtime_factor_wall=sim_s / (wall1 + wall2))
+    print(f"QP (proxsuite dense, 120 vars, 160 ineq + box; thread CPU): median {out['qp']['median_ms']:.3f} ms, "
+          f"p99 {out['qp']['p99_ms']:.3f} ms over {qp.size} solves (wall median {out['qp']['wall_median_ms']:.3f}, "
+          f"p99 {out['qp']['wall_p99_ms']:.3f}); CasADi H,g {out['qp']['build_median_ms']:.3f} ms; "
+          f"fallbacks {out['qp']['failures']}")
+    print(f"controller + simulation: {out['cost']['cpu_s_per_sim_s']:.3f} CPU s per simulated s "
+          f"= {out['cost']['realtime_factor_cpu']:.2f}x real time (wall: {out['cost']['realtime_factor_wall']:.2f}x)")
+
+    if args.tracks:
+        from smoothturn.eval.runner import run_cell
+        from smoothturn.task import Thresholds
+        from smoothturn.tracks import paper_track
+        th = Thresholds(0.2, math.pi / 6, 0.5, math.pi / 3)
+        out["tracks"] = {}
+        for name in ("60cw", "90ccw", "120zigzag", "150zigzag"):
+            r = run_cell("mpc", paper_track(name), th, args.tracks, seed=0).row
+            out["tracks"][name] = {k: r[k] for k in ("success_rate", "fall_rate", "time_mean", "time_std", "mean_speed")}
+            print(f"track {name} (0.2, 30°)(0.5, 60°), {args.tracks} episodes: SR {100 * r['success_rate']:.1f} %, "
+                  f"FR {100 * r['fall_rate']:.1f} %, time {r['time_mean']} ± {r['time_std']} s, "
+                  f"mean speed {r['mean_speed']} m/s")
+    if args.json:
+        print(json.dumps(out))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
