@@ -9,6 +9,7 @@ import sys
 #: setting ``func`` on its parser to a callable taking the parsed args and returning an exit code.
 SUBCOMMAND_MODULES = (
     "smoothturn.tracks",
+    "smoothturn.eval.cli",
     "smoothturn.rl.train",
 )
 

@@ -1,0 +1,114 @@
+"""``smoothturn eval`` and ``smoothturn play``: thin layers over :func:`evaluate` and :func:`play`."""
+from __future__ import annotations
+
+import argparse
+import time
+
+
+def _user_errors(fn):
+    """Run ``fn`` turning the core's user-fixable errors into the CLI's one-line UserError."""
+    from smoothturn.cli import UserError
+    from smoothturn.controllers import UnknownControllerError
+    from smoothturn.tracks import TrackFileError
+
+    from .render import RenderError
+    try:
+        return fn()
+    except (UnknownControllerError, TrackFileError, RenderError) as exc:
+        raise UserError(str(exc)) from None
+    except ValueError as exc:  # bad thresholds, EvalError
+        raise UserError(str(exc)) from None
+
+
+def _sim_config(args):
+    from smoothturn.sim import SimConfig
+    if not args.sim_dt > 0:
+        raise ValueError("--sim-dt must be > 0")
+    return SimConfig(dt=args.sim_dt)
+
+
+def _cmd_eval(args) -> int:
+    from .runner import default_controllers, evaluate
+
+    def run():
+        controllers = args.controller
+        if not controllers:
+            controllers, note = default_controllers()
+            if note:
+                print(f"smoothturn eval: {note}")
+        t0 = time.perf_counter()
+        res = evaluate(controllers, args.track or None, args.threshold or None, episodes=args.episodes,
+                       seed=args.seed, out_dir=args.out, jobs=args.jobs, time_limit=args.time_limit,
+                       sim_config=_sim_config(args), progress=not args.no_progress, plots=not args.no_plots)
+        print(res.table())
+        print(f"wrote {args.out}/results.json, results.csv, table.md, plots/ and cells/ "
+              f"({len(res.cells)} cells, {time.perf_counter() - t0:.1f} s)")
+        return 0
+    return _user_errors(run)
+
+
+def _cmd_play(args) -> int:
+    from smoothturn.task import PAPER_THRESHOLDS, Thresholds
+    from smoothturn.tracks import load_track
+
+    from .render import play
+
+    def run():
+        th = Thresholds.parse(args.threshold) if args.threshold else PAPER_THRESHOLDS[-1]
+        rec = play(args.controller, load_track(args.track), th, seed=args.seed, episode=args.episode,
+                   time_limit=args.time_limit, sim_config=_sim_config(args), video=args.video,
+                   width=args.width, height=args.height, fps=args.fps)
+        msg = f"{rec['outcome']} at t = {rec['time']:.2f} s, {rec['goals_reached']}/{rec['num_goals']} goals"
+        if rec.get("reason") and rec["outcome"] != "timeout":
+            msg += f" ({rec['reason']})"
+        if rec.get("video"):
+            msg += f"; video written to {rec['video']}"
+        print(msg)
+        return 0
+    return _user_errors(run)
+
+
+def add_cli(subparsers) -> None:
+    """Register ``smoothturn eval`` and ``smoothturn play``."""
+    p = subparsers.add_parser(
+        "eval", help="compare controllers on tracks (the paper's Table 1)",
+        description="Evaluate controllers on goal tracks under reach-threshold settings; writes results.json, "
+                    "results.csv, table.md, plots/ and per-episode records (cells/*/episodes.jsonl) to --out. "
+                    "Rerunning with the same --out reuses finished cells. See docs/eval.md.",
+        formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+    p.add_argument("--controller", action="append", metavar="NAME", default=[],
+                   help="controller NAME, NAME:ARG or module:Class (repeatable; default: the shipped comparison)")
+    p.add_argument("--track", action="append", metavar="NAME|FILE", default=[],
+                   help="built-in track or track file (repeatable; default: the four paper tracks)")
+    p.add_argument("--threshold", action="append", metavar="XY,YAW_DEG,XY_STOP,YAW_STOP_DEG", default=[],
+                   help="reach thresholds, inf allowed (repeatable; default: the paper's four settings)")
+    p.add_argument("--episodes", type=int, default=512, help="episodes per cell")
+    p.add_argument("--seed", type=int, default=0, help="episode i is randomized from (seed, i) alone")
+    p.add_argument("--out", default="eval_out", metavar="DIR", help="output directory")
+    p.add_argument("--jobs", type=int, default=None, help="cores to use (default: all)")
+    p.add_argument("--time-limit", type=float, default=10.0, metavar="SECONDS", help="episode time limit")
+    p.add_argument("--sim-dt", type=float, default=0.005, metavar="SECONDS",
+                   help="physics step for every controller (sim-to-sim robustness checks)")
+    p.add_argument("--no-plots", action="store_true", help="skip the PNG plots")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    p.set_defaults(func=_cmd_eval)
+
+    q = subparsers.add_parser(
+        "play", help="watch one episode (viewer) or record it (--video)",
+        description="Run one evaluation episode and show it in MuJoCo's passive viewer, or render it offscreen "
+                    "to --video out.mp4|out.gif (needs MUJOCO_GL=egl, or MUJOCO_GL=osmesa with libosmesa6 on CPU).",
+        formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+    q.add_argument("--controller", required=True, metavar="NAME", help="NAME, NAME:ARG or module:Class")
+    q.add_argument("--track", required=True, metavar="NAME|FILE")
+    q.add_argument("--threshold", metavar="XY,YAW_DEG,XY_STOP,YAW_STOP_DEG", default=None,
+                   help="reach thresholds (default: 0.2,30,0.5,60)")
+    q.add_argument("--seed", type=int, default=0)
+    q.add_argument("--episode", type=int, default=0, help="which episode of the seed (as in eval)")
+    q.add_argument("--time-limit", type=float, default=10.0, metavar="SECONDS")
+    q.add_argument("--sim-dt", type=float, default=0.005, metavar="SECONDS")
+    q.add_argument("--video", default=None, metavar="OUT.mp4|OUT.gif", help="render offscreen to this file")
+    q.add_argument("--width", type=int, default=480)
+    q.add_argument("--height", type=int, default=360)
+    q.add_argument("--fps", type=float, default=25.0)
+    q.set_defaults(func=_cmd_play)
+

@@ -1,0 +1,563 @@
+"""The evaluation runner: controllers × tracks × thresholds, E seeded episodes per cell.
+
+One control step of an episode batch, top to bottom (:meth:`EpisodeBatch.step`)::
+
+    commands  = GoalTracker lookahead + time left          (controllers.Commands)
+    cmd       = controller.act(state, commands)            exception → every active env errors
+    bad rows  = non-finite commands                        → those envs error, get a stand command
+    state     = sim.step(cmd)
+    tracker.update(pose, speed, yaw rate)
+    outcomes  : error > fall > success > timeout           (first one wins, the env is then ignored)
+
+Episode ``i`` of a run with seed ``s`` draws its randomization from ``SeedSequence([s, i])`` alone,
+so every controller, track and threshold setting faces the same initial states and frictions.
+"""
+from __future__ import annotations
+
+import hashlib
+import json
+import math
+import multiprocessing as mp
+import os
+import sys
+import time
+import traceback
+from dataclasses import asdict, dataclass, field, replace
+from pathlib import Path
+
+import numpy as np
+
+from smoothturn import __version__, go2
+from smoothturn.controllers import DEFAULT_EVAL_CONTROLLERS, Commands, Controller, make
+from smoothturn.sim import MotorCommand, Randomization, SimConfig, Simulation
+from smoothturn.task import PAPER_THRESHOLDS, GoalTracker, Thresholds
+from smoothturn.tracks import PAPER_TRACKS, Track, load_track
+
+from .metrics import lower_bound_time, summarize
+
+#: Largest batch for batched controllers (the paper evaluates 512 envs at once).
+MAX_BATCH = 512
+#: Trajectories kept per cell for the plots (the first episodes).
+NUM_TRAJECTORIES = 8
+#: Bump when a cell's stored content changes meaning, so old cells are not reused.
+CELL_FORMAT = 1
+_STAND_KP, _STAND_KD = 60.0, 3.0
+
+
+class EvalError(ValueError):
+    """A bad evaluation setting (e.g. a control period that is not a multiple of the sim dt)."""
+
+
+def episode_seed(seed: int, episode: int) -> np.random.SeedSequence:
+    """The randomization seed of episode ``episode`` in a run seeded ``seed`` (both ≥ 0)."""
+    return np.random.SeedSequence([int(seed), int(episode)])
+
+
+def decimation_for(control_dt: float, sim_dt: float, name: str = "controller") -> int:
+    """Physics steps per control step, ``round(control_dt / sim_dt)``; EvalError if not a multiple."""
+    dec = int(round(control_dt / sim_dt))
+    if dec < 1 or abs(dec * sim_dt - control_dt) > 1e-9 * max(1.0, control_dt):
+        raise EvalError(f"controller {name!r}: control_dt {control_dt:g} s is not a multiple of the sim dt "
+                        f"{sim_dt:g} s; choose --sim-dt dividing {control_dt:g}")
+    return dec
+
+
+def default_controllers() -> tuple[list[str], str | None]:
+    """The shipped comparison (``DEFAULT_EVAL_CONTROLLERS``) and a note when it falls back to ``stand``."""
+    from smoothturn.controllers.base import _load_builtin_modules
+    _load_builtin_modules()
+    if DEFAULT_EVAL_CONTROLLERS:
+        return list(DEFAULT_EVAL_CONTROLLERS), None
+    return ["stand"], "no shipped controllers registered for the default comparison; evaluating 'stand' only"
+
+
+# --------------------------------------------------------------------------- thresholds in files
+
+
+def _num(v: float):
+    """A float for JSON: ``"inf"`` for infinity (JSON has no Infinity)."""
+    v = float(v)
+    return "inf" if math.isinf(v) else round(v, 9)
+
+
+def thresholds_dict(th: Thresholds) -> dict:
+    """``{"xy", "yaw_deg", "xy_stop", "yaw_stop_deg"}`` [m, deg]; infinity as the string ``"inf"``."""
+    return {"xy": _num(th.xy), "yaw_deg": _num(math.degrees(th.yaw)),
+            "xy_stop": _num(th.xy_stop), "yaw_stop_deg": _num(math.degrees(th.yaw_stop))}
+
+
+def thresholds_slug(th: Thresholds) -> str:
+    d = thresholds_dict(th)
+    return "-".join(f"{d[k]:g}" if not isinstance(d[k], str) else d[k] for k in ("xy", "yaw_deg", "xy_stop", "yaw_stop_deg"))
+
+
+# --------------------------------------------------------------------------- one batch of episodes
+
+
+def _stand_rows(n: int) -> tuple[np.ndarray, ...]:
+    c = MotorCommand.pd(np.tile(go2.DEFAULT_JOINT_POS, (n, 1)), _STAND_KP, _STAND_KD)
+    return c.q, c.dq, c.kp, c.kd, c.tau
+
+
+def _one_line(exc: BaseException, where: str) -> str:
+    msg = str(exc).strip().splitlines()
+    return f"{type(exc).__name__} in {where}: {msg[0] if msg else ''}".rstrip(": ")
+
+
+class EpisodeBatch:
+    """``len(episodes)`` episodes of one controller on one track, stepped together in one Simulation.
+
+    Build it, then call :meth:`step` until it returns False (or use :meth:`run`); :meth:`records`
+    gives one dict per episode. ``traj_episodes`` are the episode indices whose ``(x, y, speed)`` is
+    kept every control step.
+    """
+
+    def __init__(self, controller: Controller, track: Track, thresholds: Thresholds, episodes, seed: int,
+                 time_limit: float, sim_config: SimConfig = SimConfig(),
+                 randomization: Randomization | None = None, nthread: int = 1, traj_episodes=()):
+        self.controller = controller
+        self.track = track
+        self.time_limit = float(time_limit)
+        self.episodes = np.asarray(list(episodes), dtype=int)
+        B = self.num_envs = len(self.episodes)
+        dec = decimation_for(controller.control_dt, sim_config.dt, getattr(controller, "name", "controller"))
+        self.control_dt = dec * sim_config.dt
+        self.num_steps = int(math.ceil(self.time_limit / self.control_dt - 1e-9))
+        rand = Randomization.evaluation() if randomization is None else randomization
+        self.sim = Simulation(B, replace(sim_config, decimation=dec, nthread=max(1, min(nthread, B))), rand)
+        start = np.tile(np.asarray(track.start_w, dtype=float), (B, 1))
+        self.state = self.sim.reset(None, start, seeds=[episode_seed(seed, i) for i in self.episodes])
+        self.initial = {"pose_w": self.state.pose_w.copy(), "lin_vel_w": self.state.base_lin_vel_w[:, :2].copy(),
+                        "friction": self.sim.friction.copy(), "added_mass": self.sim.added_mass.copy()}
+        self.tracker = GoalTracker(B, track.num_goals, thresholds, max(1, int(controller.n_lookahead)))
+        self.tracker.reset(np.arange(B), np.repeat(np.asarray(track.goals_w, dtype=float)[None], B, axis=0))
+        self.n = 0  # control steps taken
+        self.outcome = np.full(B, None, dtype=object)
+        self.reason = np.full(B, None, dtype=object)
+        self.detail = np.full(B, None, dtype=object)
+        self.end_time = np.zeros(B)
+        self.end_k = np.zeros(B, dtype=int)
+        self.events: list[dict] = [{} for _ in range(B)]
+        self.path_length = np.zeros(B)
+        self.max_speed = np.zeros(B)
+        self._xy = self.state.base_pos_w[:, :2].copy()
+        keep = set(map(int, traj_episodes))
+        self._traj_rows = {int(e): j for j, e in enumerate(self.episodes) if int(e) in keep}
+        self.traj = {e: [self._sample(j)] for e, j in self._traj_rows.items()}
+        try:
+            controller.reset(np.arange(B), self.commands(), self.state)
+        except Exception as exc:  # noqa: BLE001 — a plug-in's failure fails its episodes, not the run
+            self._finish(self.active, "error", _one_line(exc, "reset()"), traceback.format_exc())
+
+    @property
+    def active(self) -> np.ndarray:
+        """``(B,)`` True for episodes still running."""
+        return self.outcome == None  # noqa: E711 — elementwise on an object array
+
+    @property
+    def time(self) -> float:
+        return self.n * self.control_dt
+
+    def commands(self) -> Commands:
+        tr = self.tracker
+        B = self.num_envs
+        return Commands(lookahead_b=tr.lookahead(self.state.pose_w), goals_w=tr.goals_w.copy(),
+                        num_goals=tr.num_goals.copy(), k=tr.k.copy(),
+                        time_left=np.full(B, max(self.time_limit - self.time, 0.0)),
+                        episode_length=np.full(B, self.time_limit))
+
+    def _sample(self, j: int) -> tuple[float, float, float, float]:
+        s = self.state
+        return (self.time, float(s.base_pos_w[j, 0]), float(s.base_pos_w[j, 1]), float(s.planar_speed[j]))
+
+    def _finish(self, mask, outcome: str, reason: str | None = None, detail: str | None = None) -> None:
+        for j in np.flatnonzero(mask & self.active):
+            self.outcome[j] = outcome
+            self.reason[j] = reason
+            self.detail[j] = detail
+            self.end_time[j] = self.time
+            self.end_k[j] = self.tracker.k[j]
+            try:
+                self.events[j] = dict(self.controller.episode_events(int(j)) or {})
+            except Exception as exc:  # noqa: BLE001
+                self.events[j] = {"episode_events_error": _one_line(exc, "episode_events()")}
+
+    def step(self) -> bool:
+        """One control step for every env; returns whether any episode is still running."""
+        active = self.active
+        if not active.any():
+            return False
+        B = self.num_envs
+        rows = None
+        try:
+            cmd = self.controller.act(self.state, self.commands())
+            if not isinstance(cmd, MotorCommand):
+                raise TypeError(f"act() returned {type(cmd).__name__}, expected MotorCommand")
+            rows = [a.copy() for a in cmd.as_arrays(B)]
+        except Exception as exc:  # noqa: BLE001
+            self._finish(active, "error", _one_line(exc, "act()"), traceback.format_exc())
+        if rows is None:
+            rows = list(_stand_rows(B))
+        else:
+            finite = MotorCommand(*rows).finite_mask()
+            bad = ~finite & self.active
+            if bad.any():
+                names = ("q", "dq", "kp", "kd", "tau")
+                for j in np.flatnonzero(bad):
+                    which = [n for n, a in zip(names, rows) if not np.isfinite(a[j]).all()]
+                    self._finish(np.arange(B) == j, "error", f"non-finite MotorCommand ({', '.join(which)}) "
+                                 f"at t={self.time:.2f} s")
+        idle = ~self.active  # finished envs (and the ones just failed) hold a stand command
+        if idle.any():
+            for a, s in zip(rows, _stand_rows(int(idle.sum()))):
+                a[idle] = s
+        self.state = self.sim.step(MotorCommand(*rows))
+        self.n += 1
+        s = self.state
+        xy = s.base_pos_w[:, :2]
+        act = self.active
+        self.path_length[act] += np.linalg.norm(xy - self._xy, axis=1)[act]
+        self.max_speed[act] = np.maximum(self.max_speed[act], s.planar_speed[act])
+        self._xy = xy.copy()
+        for e, j in self._traj_rows.items():
+            if act[j]:
+                self.traj[e].append(self._sample(j))
+        self.tracker.update(s.pose_w, s.planar_speed, s.yaw_rate)
+        self._finish(s.diverged, "error", f"physics diverged at t={self.time:.2f} s")
+        self._finish(s.fallen, "fall", "fall: base/knee ground contact or tilt past the limit")
+        self._finish(self.tracker.done, "success")
+        if self.n >= self.num_steps:
+            self._finish(self.active, "timeout", f"time limit {self.time_limit:g} s reached with "
+                         "goals left")
+        return bool(self.active.any())
+
+    def run(self, on_step=None) -> "EpisodeBatch":
+        while self.step():
+            if on_step is not None:
+                on_step(self)
+        return self
+
+    def records(self) -> list[dict]:
+        """One JSON-ready dict per episode (see docs/eval.md for the fields)."""
+        ini = self.initial
+        out = []
+        for j, e in enumerate(self.episodes):
+            t = float(self.end_time[j])
+            out.append({
+                "episode": int(e), "outcome": self.outcome[j], "time": round(t, 6),
+                "goals_reached": int(self.end_k[j]), "num_goals": int(self.track.num_goals),
+                "path_length": round(float(self.path_length[j]), 6),
+                "mean_speed": round(float(self.path_length[j]) / t, 6) if t > 0 else 0.0,
+                "max_speed": round(float(self.max_speed[j]), 6),
+                "reason": self.reason[j],
+                "events": self.events[j],
+                "initial": {"pose_w": [round(float(v), 9) for v in ini["pose_w"][j]],
+                            "lin_vel_w": [round(float(v), 9) for v in ini["lin_vel_w"][j]],
+                            "friction": round(float(ini["friction"][j]), 9),
+                            "added_mass": round(float(ini["added_mass"][j]), 9)},
+                **({"traceback": self.detail[j][-4000:]} if self.detail[j] else {}),
+            })
+        return out
+
+
+# --------------------------------------------------------------------------- one cell
+
+
+@dataclass
+class CellResult:
+    """One (controller, track, thresholds) cell: its summary row, episode records and trajectories.
+
+    ``trajectories`` maps an episode index to an ``(T, 4)`` array of ``(t [s], x [m], y [m], speed [m/s])``.
+    """
+
+    row: dict
+    records: list[dict] = field(default_factory=list)
+    trajectories: dict[int, np.ndarray] = field(default_factory=dict)
+    resumed: bool = False
+
+
+_WORKER_CONTROLLERS: dict[str, Controller] = {}
+
+
+def _worker_episode(args):
+    """Pool task: one unbatched episode in this process (its controller built once per spec)."""
+    spec, track, thresholds, episode, seed, time_limit, sim_config, rand, keep_traj = args
+    ctrl = _WORKER_CONTROLLERS.get(spec)
+    if ctrl is None:
+        ctrl = _WORKER_CONTROLLERS[spec] = make(spec)
+    b = EpisodeBatch(ctrl, track, thresholds, [episode], seed, time_limit, sim_config, rand, 1,
+                     [episode] if keep_traj else []).run()
+    return b.records(), {e: np.array(v) for e, v in b.traj.items()}
+
+
+def run_cell(controller, track: Track, thresholds: Thresholds, episodes: int, seed: int = 0,
+             time_limit: float = 10.0, sim_config: SimConfig = SimConfig(), randomization=None,
+             jobs: int = 1, pool=None, on_episodes=None) -> CellResult:
+    """Run one cell. ``controller`` is a spec (``controllers.make``) or a Controller instance.
+
+    Batched controllers run ``min(episodes, MAX_BATCH)`` envs at once with ``jobs`` physics threads;
+    unbatched ones one env at a time, spread over ``pool`` (a multiprocessing pool, specs only) when
+    given. ``on_episodes(n)`` is called as episodes finish (progress).
+    """
+    rand = Randomization.evaluation() if randomization is None else randomization
+    ctrl = make(controller) if isinstance(controller, str) else controller
+    traj_ids = list(range(min(NUM_TRAJECTORIES, episodes)))
+    records: list[dict] = []
+    trajs: dict[int, np.ndarray] = {}
+    t0 = time.perf_counter()
+    if ctrl.batched:
+        for lo in range(0, episodes, MAX_BATCH):
+            ids = range(lo, min(lo + MAX_BATCH, episodes))
+            b = EpisodeBatch(ctrl, track, thresholds, ids, seed, time_limit, sim_config, rand, jobs, traj_ids).run()
+            records += b.records()
+            trajs.update({e: np.array(v) for e, v in b.traj.items()})
+            if on_episodes:
+                on_episodes(len(ids))
+    elif pool is not None and isinstance(controller, str):
+        tasks = [(controller, track, thresholds, e, seed, time_limit, sim_config, rand, e in traj_ids)
+                 for e in range(episodes)]
+        for recs, tr in pool.imap_unordered(_worker_episode, tasks):
+            records += recs
+            trajs.update(tr)
+            if on_episodes:
+                on_episodes(len(recs))
+    else:
+        for e in range(episodes):
+            b = EpisodeBatch(ctrl, track, thresholds, [e], seed, time_limit, sim_config, rand, 1,
+                             [e] if e in traj_ids else []).run()
+            records += b.records()
+            trajs.update({k: np.array(v) for k, v in b.traj.items()})
+            if on_episodes:
+                on_episodes(1)
+    records.sort(key=lambda r: r["episode"])
+    dec = decimation_for(ctrl.control_dt, sim_config.dt, ctrl.name)
+    row = {"controller": controller if isinstance(controller, str) else ctrl.name, "track": track.name,
+           "thresholds": thresholds_dict(thresholds), **summarize(records),
+           "lower_bound_time": round(_lower_bound(track, thresholds, rand), 6),
+           "control_dt": dec * sim_config.dt, "seed": int(seed), "time_limit": float(time_limit),
+           "sim_dt": sim_config.dt, "wall_s": round(time.perf_counter() - t0, 3)}
+    return CellResult(row, records, trajs)
+
+
+def _lower_bound(track: Track, thresholds: Thresholds | None, rand: Randomization) -> float:
+    return lower_bound_time(track, thresholds, friction=max(rand.friction), init_xy=rand.init_xy,
+                            init_speed=rand.init_lin_vel * math.sqrt(2))
+
+
+# --------------------------------------------------------------------------- the whole evaluation
+
+
+def _controller_key(c) -> str:
+    if isinstance(c, str):
+        return c
+    return f"{type(c).__module__}.{type(c).__qualname__}[{c.name}]"
+
+
+def cell_key(controller, track: Track, thresholds: Thresholds, episodes: int, seed: int, time_limit: float,
+             sim_config: SimConfig, randomization: Randomization) -> dict:
+    """Everything a cell's numbers depend on; a finished cell is reused only when this matches exactly."""
+    return {"format": CELL_FORMAT, "controller": _controller_key(controller), "track": track.to_json_dict(),
+            "thresholds": thresholds_dict(thresholds), "episodes": int(episodes), "seed": int(seed),
+            "time_limit": float(time_limit), "sim": asdict(replace(sim_config, decimation=0, nthread=0)),
+            "randomization": _jsonable(asdict(randomization))}
+
+
+def _jsonable(x):
+    if isinstance(x, dict):
+        return {k: _jsonable(v) for k, v in x.items()}
+    if isinstance(x, (list, tuple)):
+        return [_jsonable(v) for v in x]
+    if isinstance(x, (np.floating, float)):
+        return _num(x)
+    if isinstance(x, np.integer):
+        return int(x)
+    return x
+
+
+def _cell_dirname(key: dict) -> str:
+    import re
+    digest = hashlib.sha256(json.dumps(key, sort_keys=True).encode()).hexdigest()[:12]
+    th = key["thresholds"]
+    th_s = "-".join(str(th[k]) for k in ("xy", "yaw_deg", "xy_stop", "yaw_stop_deg"))
+    slug = re.sub(r"[^A-Za-z0-9._-]+", "-", f"{key['controller']}__{key['track']['name']}__{th_s}")[:80]
+    return f"{slug}__{digest}"
+
+
+@dataclass
+class Results:
+    """What :func:`evaluate` returns: the run's config, one summary row per cell, and the cells."""
+
+    config: dict
+    cells: list[CellResult]
+    out_dir: Path | None = None
+
+    @property
+    def runs(self) -> list[dict]:
+        return [c.row for c in self.cells]
+
+    def rows(self, controller: str | None = None, track: str | None = None) -> list[dict]:
+        """Summary rows, optionally filtered by controller and track name."""
+        return [r for r in self.runs if (controller is None or r["controller"] == controller)
+                and (track is None or r["track"] == track)]
+
+    def table(self) -> str:
+        """The Table-1 style markdown (what ``table.md`` holds)."""
+        from .report import table_markdown
+        return table_markdown(self)
+
+    def to_json(self) -> dict:
+        return {"config": self.config, "runs": self.runs}
+
+
+def _atomic_write(path: Path, text: str) -> None:
+    tmp = path.with_name(path.name + ".tmp")
+    tmp.write_text(text, encoding="utf-8")
+    os.replace(tmp, path)
+
+
+def _save_cell(d: Path, key: dict, cell: CellResult) -> None:
+    d.mkdir(parents=True, exist_ok=True)
+    with open(d / "episodes.jsonl.tmp", "w", encoding="utf-8") as f:
+        for r in cell.records:
+            f.write(json.dumps(r, default=str) + "\n")
+    os.replace(d / "episodes.jsonl.tmp", d / "episodes.jsonl")
+    arrays = {f"ep{e}": a for e, a in cell.trajectories.items()}
+    np.savez_compressed(d / "traj.npz", **arrays)  # (T, 4): t, x, y, speed per kept episode
+    _atomic_write(d / "cell.json", json.dumps({"key": key, "row": cell.row}, indent=1))  # written last = done
+
+
+def _load_cell(d: Path, key: dict) -> CellResult | None:
+    try:
+        saved = json.loads((d / "cell.json").read_text(encoding="utf-8"))
+    except (OSError, ValueError):
+        return None
+    if saved.get("key") != json.loads(json.dumps(key)):
+        return None
+    trajs = {}
+    try:
+        with np.load(d / "traj.npz") as z:
+            trajs = {int(k[2:]): z[k] for k in z.files}
+    except (OSError, ValueError):
+        pass
+    return CellResult(saved["row"], [], trajs, resumed=True)
+
+
+def _as_tracks(tracks) -> list[Track]:
+    if tracks is None:
+        tracks = PAPER_TRACKS
+    if isinstance(tracks, (str, Track)):
+        tracks = [tracks]
+    return [t if isinstance(t, Track) else load_track(t) for t in tracks]
+
+
+def _as_thresholds(thresholds) -> list[Thresholds]:
+    if thresholds is None:
+        return list(PAPER_THRESHOLDS)
+    if isinstance(thresholds, (str, Thresholds)):
+        thresholds = [thresholds]
+    return [t if isinstance(t, Thresholds) else Thresholds.parse(t) for t in thresholds]
+
+
+def evaluate(controllers=None, tracks=None, thresholds=None, episodes: int = 512, seed: int = 0,
+             out_dir=None, jobs: int | None = None, time_limit: float = 10.0,
+             sim_config: SimConfig | None = None, progress: bool = True, plots: bool = True,
+             randomization: Randomization | None = None) -> Results:
+    """Evaluate every controller on every track under every threshold setting.
+
+    Args:
+        controllers: specs (``"stand"``, ``"name:arg"``, ``"module:Class"``) or Controller instances;
+            ``None`` = the shipped comparison (``stand`` when none is registered).
+        tracks: names, track files or :class:`Track` objects; ``None`` = the four paper tracks.
+        thresholds: :class:`Thresholds` or ``"XY,YAW_DEG,XY_STOP,YAW_STOP_DEG"`` strings; ``None`` = the paper's four.
+        episodes: episodes per cell; episode ``i`` is randomized from ``(seed, i)`` alone.
+        out_dir: where results, per-episode records and plots go (``None`` = keep in memory). Finished
+            cells found there with the same settings are reused, not rerun.
+        jobs: cores (physics threads for batched controllers, worker processes for unbatched ones);
+            ``None`` = all.
+        time_limit: episode limit [s]; sim_config: physics (its ``dt``; decimation follows each controller).
+        plots: write PNG plots to ``out_dir/plots`` at the end.
+    Returns:
+        :class:`Results`; rows as described in docs/eval.md.
+    Raises:
+        UnknownControllerError, TrackFileError, ValueError (bad thresholds), EvalError.
+    """
+    if controllers is None:
+        controllers, note = default_controllers()
+        if note:
+            print(f"smoothturn eval: {note}", file=sys.stderr)
+    elif isinstance(controllers, (str, Controller)):
+        controllers = [controllers]
+    controllers = list(controllers)
+    track_list = _as_tracks(tracks)
+    th_list = _as_thresholds(thresholds)
+    sim_config = SimConfig() if sim_config is None else sim_config
+    rand = Randomization.evaluation() if randomization is None else randomization
+    jobs = int(jobs or os.cpu_count() or 1)
+    if episodes < 1:
+        raise EvalError("--episodes must be >= 1")
+    if seed < 0:
+        raise EvalError("--seed must be >= 0")
+    if not time_limit > 0:
+        raise EvalError("--time-limit must be > 0")
+    # Build each controller once up front: unknown names and bad control periods fail before any work.
+    probes = {}
+    for c in controllers:
+        ctrl = make(c) if isinstance(c, str) else c
+        decimation_for(ctrl.control_dt, sim_config.dt, _controller_key(c))
+        probes[_controller_key(c)] = ctrl
+    config = {
+        "controllers": [_controller_key(c) for c in controllers],
+        "tracks": [t.to_json_dict() for t in track_list],
+        "thresholds": [thresholds_dict(t) for t in th_list],
+        "episodes": int(episodes), "seed": int(seed), "time_limit": float(time_limit),
+        "sim": _jsonable(asdict(replace(sim_config, nthread=jobs))), "randomization": _jsonable(asdict(rand)),
+        "jobs": jobs, "smoothturn_version": __version__,
+        "lower_bound": {"v_max": go2.TOP_SPEED, "friction": max(rand.friction), "gravity": 9.81,
+                        "method": "point mass, bang-bang from the initial-speed noise, turns ignored; "
+                                  "see docs/eval.md"},
+    }
+    out = Path(out_dir) if out_dir is not None else None
+    if out is not None:
+        out.mkdir(parents=True, exist_ok=True)
+    results = Results(config, [], out)
+    plan = [(th, c, t) for th in th_list for c in controllers for t in track_list]
+    from .report import write_plots, write_reports
+    bar = _progress(len(plan) * episodes, progress)
+    pool = None
+    try:
+        for th, c, t in plan:
+            key = cell_key(c, t, th, episodes, seed, time_limit, sim_config, rand)
+            cell_dir = out / "cells" / _cell_dirname(key) if out is not None else None
+            cell = _load_cell(cell_dir, key) if cell_dir is not None else None
+            if cell is None:
+                bar.set_description(f"{_controller_key(c)} {t.name} {thresholds_slug(th)}")
+                ctrl_spec = c
+                use_pool = isinstance(c, str) and not probes[c].batched and jobs > 1 and episodes > 1
+                if use_pool and pool is None:
+                    pool = mp.get_context("spawn").Pool(min(jobs, episodes))
+                cell = run_cell(ctrl_spec, t, th, episodes, seed, time_limit, sim_config, rand, jobs,
+                                pool if use_pool else None, on_episodes=bar.update)
+                cell.row["cell"] = cell_dir.name if cell_dir is not None else None
+                if cell_dir is not None:
+                    _save_cell(cell_dir, key, cell)
+            else:
+                bar.update(episodes)
+            results.cells.append(cell)
+            if out is not None:
+                write_reports(results, out)
+    finally:
+        bar.close()
+        if pool is not None:
+            pool.terminate()
+            pool.join()
+    if out is not None and plots:
+        write_plots(results, out)
+    skipped = sum(c.resumed for c in results.cells)
+    if skipped and progress:
+        print(f"smoothturn eval: reused {skipped} finished cell(s) from {out}", file=sys.stderr)
+    return results
+
+
+def _progress(total: int, enabled: bool):
+    from tqdm.auto import tqdm
+    return tqdm(total=total, unit="ep", disable=not enabled, dynamic_ncols=True)

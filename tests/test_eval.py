@@ -1,0 +1,293 @@
+"""Tests for smoothturn.eval: metrics, the runner's outcomes, seeding, plug-ins, resume, outputs, CLI."""
+import csv
+import importlib.metadata
+import json
+import math
+
+import numpy as np
+import pytest
+
+from smoothturn import cli
+from smoothturn.controllers import Controller, Stand
+from smoothturn.controllers import base as ctrl_base
+from smoothturn.eval import (EvalError, evaluate, lower_bound_length, lower_bound_time, point_mass_time, run_cell,
+                             summarize)
+from smoothturn.sim import MotorCommand, SimConfig
+from smoothturn.task import Thresholds
+from smoothturn.tracks import Track, paper_track
+
+TH = "0.2,30,0.5,60"
+FAST = dict(progress=False, plots=False, jobs=1)
+
+
+@pytest.fixture
+def eval_cli(monkeypatch):
+    """``cli.main`` with only the eval subcommands registered (other subcommands' imports are not under test)."""
+    monkeypatch.setattr(cli, "SUBCOMMAND_MODULES", ("smoothturn.eval.cli",))
+    return cli.main
+
+
+# --------------------------------------------------------------------------- test controllers
+
+
+class CountingStand(Stand):
+    """Stand that counts reset() calls (one per cell batch) and can raise KeyboardInterrupt on the n-th."""
+
+    resets = 0
+    interrupt_on = None
+
+    def reset(self, env_ids, commands, state):
+        type(self).resets += 1
+        if type(self).resets == type(self).interrupt_on:
+            raise KeyboardInterrupt
+
+
+class NaNForFirstEnv(Stand):
+    """Stand, except env 0 of the batch gets NaN targets from t = 0.1 s on."""
+
+    def act(self, state, commands):
+        cmd = super().act(state, commands)
+        if state.time[0] >= 0.1:
+            cmd.q[0, 3] = np.nan
+        return cmd
+
+
+class RaisesAfter(Stand):
+    """Stand that raises RuntimeError('boom') in act() from t = 0.1 s on."""
+
+    def act(self, state, commands):
+        if state.time[0] >= 0.1:
+            raise RuntimeError("boom")
+        return super().act(state, commands)
+
+
+class UnbatchedStand(Stand):
+    name = "unbatched-stand"
+    batched = False
+
+
+class Lookahead3(Stand):
+    """Records the lookahead window it is given."""
+
+    n_lookahead = 3
+    seen = []
+
+    def act(self, state, commands):
+        type(self).seen.append(commands.lookahead_b.shape)
+        return super().act(state, commands)
+
+
+def spec(cls) -> str:
+    return f"{__name__}:{cls.__name__}"
+
+
+# --------------------------------------------------------------------------- metrics
+
+
+def test_summarize_rates_and_success_only_times():
+    recs = ([{"outcome": "success", "time": t, "path_length": 2 * t, "goals_reached": 3} for t in (4.0, 5.0, 6.0)]
+            + [{"outcome": "fall", "time": 1.0, "path_length": 9.0, "goals_reached": 1}] * 2
+            + [{"outcome": "timeout", "time": 10.0, "path_length": 1.0, "goals_reached": 2}] * 4
+            + [{"outcome": "error", "time": 0.5, "path_length": 0.0, "goals_reached": 0}])
+    s = summarize(recs)
+    assert s["episodes"] == 10
+    assert (s["success_rate"], s["fall_rate"], s["timeout_rate"], s["error_rate"]) == (0.3, 0.2, 0.4, 0.1)
+    assert s["time_mean"] == pytest.approx(5.0)
+    assert s["time_std"] == pytest.approx(np.std([4.0, 5.0, 6.0]))
+    assert s["mean_speed"] == pytest.approx(2.0)
+    assert s["goals_reached_mean"] == pytest.approx((9 + 2 + 8) / 10)
+    none = summarize([{"outcome": "timeout", "time": 10.0, "path_length": 0.0, "goals_reached": 0}])
+    assert none["time_mean"] is None and none["time_std"] is None and none["mean_speed"] is None
+    with pytest.raises(ValueError):
+        summarize([{"outcome": "exploded", "time": 1.0, "path_length": 0.0}])
+
+
+def test_point_mass_lower_bound():
+    a = 9.81
+    # long track: accelerate to 3.5 m/s (0.624 m) then cruise
+    assert point_mass_time(9.0, 3.5, a) == pytest.approx(3.5 / a + (9.0 - 3.5 ** 2 / (2 * a)) / 3.5)
+    assert point_mass_time(0.2, 3.5, a) == pytest.approx(math.sqrt(2 * 0.2 / a))  # never reaches v_max
+    assert point_mass_time(9.0, 3.5, a, v0=0.5) < point_mass_time(9.0, 3.5, a)
+    t = paper_track("60cw")
+    assert lower_bound_length(t) == pytest.approx(9.0)
+    # reach slack: first leg end cut by eps once (start exact), the other legs' both ends
+    th = Thresholds.parse("0.2,30,0.5,60")
+    assert lower_bound_length(t, th) == pytest.approx(9.0 - 0.5 - 2 * 0.5 * 2)
+    assert lower_bound_time(t, Thresholds.parse("inf,inf,inf,inf")) == 0.0
+    assert 2.0 < lower_bound_time(t) < 4.04  # below the paper's best time on this track
+
+
+# --------------------------------------------------------------------------- outcomes
+
+
+def test_stand_times_out_on_a_paper_track():
+    res = evaluate(["stand"], ["60cw"], [TH], episodes=4, seed=0, time_limit=1.5, **FAST)
+    (row,) = res.runs
+    assert row["episodes"] == 4
+    assert row["success_rate"] == 0 and row["fall_rate"] == 0 and row["timeout_rate"] == 1.0
+    assert row["time_mean"] is None
+    recs = res.cells[0].records
+    assert [r["outcome"] for r in recs] == ["timeout"] * 4
+    assert all(r["time"] == pytest.approx(1.5) for r in recs)
+    assert row["thresholds"] == {"xy": 0.2, "yaw_deg": 30.0, "xy_stop": 0.5, "yaw_stop_deg": 60.0}
+
+
+def test_limp_falls():
+    res = evaluate(["limp"], ["90ccw"], [TH], episodes=4, time_limit=1.5, **FAST)
+    assert res.runs[0]["fall_rate"] == 1.0 and res.runs[0]["success_rate"] == 0.0
+    assert all(r["outcome"] == "fall" and r["time"] < 1.5 for r in res.cells[0].records)
+
+
+def test_goal_at_start_is_a_success_with_time_stats():
+    here = Track("here", np.array([[0.0, 0.0, 0.0]]))
+    res = evaluate(["stand"], [here], ["0.5,60,0.5,60"], episodes=3, time_limit=1.0, **FAST)
+    row = res.runs[0]
+    assert row["success_rate"] == 1.0 and row["track"] == "here"
+    assert row["time_mean"] == pytest.approx(0.02) and row["time_std"] == pytest.approx(0.0)
+
+
+def test_same_seed_same_episodes_for_different_controllers():
+    track, th = paper_track("60cw"), Thresholds.parse(TH)
+    a = run_cell("stand", track, th, 3, seed=7, time_limit=0.2)
+    b = run_cell("limp", track, th, 3, seed=7, time_limit=0.2)
+    c = run_cell("stand", track, th, 3, seed=8, time_limit=0.2)
+    ia = [r["initial"] for r in a.records]
+    assert ia == [r["initial"] for r in b.records]
+    assert ia != [r["initial"] for r in c.records]
+    assert len({r["initial"]["friction"] for r in a.records}) == 3  # episodes differ from each other
+    # episode i depends on (seed, i) alone, not on the batch it runs in
+    d = run_cell(spec(UnbatchedStand), track, th, 3, seed=7, time_limit=0.2)
+    assert [r["initial"] for r in d.records] == ia
+
+
+def test_lookahead_window_follows_controller():
+    Lookahead3.seen = []
+    evaluate([spec(Lookahead3)], ["60cw"], [TH], episodes=2, time_limit=0.1, **FAST)
+    assert Lookahead3.seen and all(s == (2, 3, 3) for s in Lookahead3.seen)
+
+
+# --------------------------------------------------------------------------- plug-ins and failures
+
+
+def test_controller_from_entry_point_and_module_class(monkeypatch):
+    ep = importlib.metadata.EntryPoint(name="ep-stand", value=spec(UnbatchedStand), group=ctrl_base.ENTRY_POINT_GROUP)
+    monkeypatch.setattr(ctrl_base, "_entry_points", lambda: {"ep-stand": ep})
+    res = evaluate(["ep-stand", spec(CountingStand)], ["60cw"], [TH], episodes=2, time_limit=0.3, **FAST)
+    assert [r["controller"] for r in res.runs] == ["ep-stand", spec(CountingStand)]
+    assert all(r["timeout_rate"] == 1.0 for r in res.runs)
+
+
+def test_non_finite_commands_fail_only_those_episodes():
+    res = evaluate([spec(NaNForFirstEnv)], ["60cw"], [TH], episodes=3, time_limit=0.5, **FAST)
+    recs = res.cells[0].records
+    assert recs[0]["outcome"] == "error" and "non-finite MotorCommand (q)" in recs[0]["reason"]
+    assert [r["outcome"] for r in recs[1:]] == ["timeout", "timeout"]
+    assert res.runs[0]["error_rate"] == pytest.approx(1 / 3)
+
+
+def test_controller_exception_fails_episodes_and_run_goes_on():
+    res = evaluate([spec(RaisesAfter), "stand"], ["60cw"], [TH], episodes=2, time_limit=0.5, **FAST)
+    bad, good = res.cells
+    assert bad.row["error_rate"] == 1.0
+    assert all("RuntimeError in act(): boom" == r["reason"] and "boom" in r["traceback"] for r in bad.records)
+    assert good.row["timeout_rate"] == 1.0
+
+
+def test_bad_sim_dt_is_an_error():
+    with pytest.raises(EvalError, match="not a multiple"):
+        evaluate(["stand"], ["60cw"], [TH], episodes=1, sim_config=SimConfig(dt=0.003), **FAST)
+
+
+# --------------------------------------------------------------------------- resume
+
+
+def test_interrupt_and_resume_skips_finished_cells(tmp_path):
+    tracks = ["60cw", "90ccw", "120zigzag"]
+    kw = dict(episodes=2, time_limit=0.3, out_dir=tmp_path, **FAST)
+    CountingStand.resets, CountingStand.interrupt_on = 0, 2
+    with pytest.raises(KeyboardInterrupt):
+        evaluate([spec(CountingStand)], tracks, [TH], **kw)
+    saved = json.loads((tmp_path / "results.json").read_text())
+    assert [r["track"] for r in saved["runs"]] == ["60cw"]  # the finished cell was written
+    CountingStand.resets, CountingStand.interrupt_on = 0, None
+    res = evaluate([spec(CountingStand)], tracks, [TH], **kw)
+    assert CountingStand.resets == 2  # only the two unfinished cells ran
+    assert [r["track"] for r in res.runs] == tracks and [c.resumed for c in res.cells] == [True, False, False]
+    evaluate([spec(CountingStand)], tracks, [TH], **kw)
+    assert CountingStand.resets == 2  # all reused
+    evaluate([spec(CountingStand)], tracks, [TH], **{**kw, "time_limit": 0.2})
+    assert CountingStand.resets == 5  # a changed config reruns everything
+
+
+# --------------------------------------------------------------------------- outputs and CLI
+
+
+def test_cli_writes_all_outputs(tmp_path, eval_cli):
+    out = tmp_path / "o"
+    rc = eval_cli(["eval", "--controller", "stand", "--controller", "limp", "--track", "60cw",
+                   "--threshold", "0.5,inf,0.5,inf", "--episodes", "2", "--time-limit", "0.6",
+                   "--out", str(out), "--jobs", "1", "--no-progress"])
+    assert rc == 0
+    def no_constants(c):
+        raise AssertionError(f"non-JSON constant {c}")
+    data = json.loads((out / "results.json").read_text(), parse_constant=no_constants)
+    assert len(data["runs"]) == 2 and data["config"]["episodes"] == 2
+    assert data["runs"][0]["thresholds"] == {"xy": 0.5, "yaw_deg": "inf", "xy_stop": 0.5, "yaw_stop_deg": "inf"}
+    for r in data["runs"]:
+        for k in ("success_rate", "fall_rate", "timeout_rate", "error_rate"):
+            assert 0.0 <= r[k] <= 1.0
+    rows = list(csv.DictReader(open(out / "results.csv")))
+    assert len(rows) == 2 and rows[0]["controller"] == "stand" and rows[1]["fall_rate"] == "1.0"
+    assert rows[0]["yaw_deg"] == "inf" and rows[0]["time_mean"] == ""
+    table = (out / "table.md").read_text()
+    assert "60cw FR (%)" in table and "point-mass lower bound" in table and "**0.0**" in table
+    assert (out / "plots" / "60cw_trajectories.png").stat().st_size > 1000
+    assert (out / "plots" / "60cw_speed.png").stat().st_size > 1000
+    cells = sorted((out / "cells").iterdir())
+    assert len(cells) == 2 and all((c / "episodes.jsonl").exists() and (c / "traj.npz").exists() for c in cells)
+
+
+def test_cli_unknown_controller_lists_available(tmp_path, capsys, eval_cli):
+    rc = eval_cli(["eval", "--controller", "nope", "--out", str(tmp_path)])
+    err = capsys.readouterr().err
+    assert rc == 2 and "unknown controller 'nope'" in err and "stand" in err and "limp" in err
+    assert "Traceback" not in err
+
+
+def test_cli_bad_track_and_threshold(tmp_path, capsys, eval_cli):
+    bad = tmp_path / "t.json"
+    bad.write_text('{"goals": []}')
+    assert eval_cli(["eval", "--controller", "stand", "--track", str(bad), "--out", str(tmp_path)]) == 2
+    assert "at least one goal" in capsys.readouterr().err
+    assert eval_cli(["eval", "--controller", "stand", "--threshold", "0.2,30", "--out", str(tmp_path)]) == 2
+    assert "XY,YAW_DEG,XY_STOP,YAW_STOP_DEG" in capsys.readouterr().err
+    assert eval_cli(["eval", "--controller", "stand", "--sim-dt", "0.003", "--out", str(tmp_path)]) == 2
+    assert "not a multiple" in capsys.readouterr().err
+
+
+@pytest.mark.slow
+def test_unbatched_controller_over_worker_processes():
+    track, th = paper_track("60cw"), Thresholds.parse(TH)
+    res = evaluate([spec(UnbatchedStand)], [track], [th], episodes=2, time_limit=0.3, jobs=2, progress=False,
+                   plots=False)
+    ref = run_cell("stand", track, th, 2, time_limit=0.3)
+    assert [r["initial"] for r in res.cells[0].records] == [r["initial"] for r in ref.records]
+    assert res.runs[0]["timeout_rate"] == 1.0
+
+
+def test_play_video_or_clear_gl_message(tmp_path, monkeypatch):
+    import mujoco
+    from smoothturn.eval.render import RenderError, play
+
+    def no_gl(*a, **k):
+        raise ImportError("no GL here")
+    with monkeypatch.context() as m:
+        m.setattr(mujoco, "Renderer", no_gl)
+        with pytest.raises(RenderError, match="MUJOCO_GL"):
+            play("stand", paper_track("60cw"), Thresholds.parse(TH), time_limit=0.1, video=str(tmp_path / "a.gif"))
+    try:
+        rec = play("stand", paper_track("60cw"), Thresholds.parse(TH), time_limit=0.2,
+                   video=str(tmp_path / "b.gif"), width=64, height=48, fps=10)
+    except RenderError as exc:
+        pytest.skip(f"no GL backend here: {exc}")
+    assert rec["outcome"] == "timeout" and (tmp_path / "b.gif").stat().st_size > 0
