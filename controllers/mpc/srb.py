@@ -62,7 +62,7 @@ class MPCConfig:
 
     horizon: int = 10  #: number of steps N
     dt: float = 0.03  #: step [s]
-    mu: float = 0.6  #: friction coefficient of the pyramid
+    mu: float = 0.4  #: friction coefficient of the pyramid (0.6 slipped on the eval floor's μ ≈ 0.63)
     fz_min: float = 0.0  #: minimum normal force on a stance foot [N]
     fz_max: float = 150.0  #: maximum normal force [N]
     #: state weights for (roll, pitch, yaw, x, y, z, ωx, ωy, ωz, vx, vy, vz)
