@@ -10,7 +10,7 @@ import sys
 SUBCOMMAND_MODULES = (
     "smoothturn.tracks",
     "smoothturn.eval.cli",
-    "smoothturn.rl.train",
+    "smoothturn.rl.cli",
 )
 
 

@@ -253,34 +253,3 @@ def train(task: str, out_dir: str | Path, num_envs: int = 1024, iterations: int 
                                          "curriculum_c": env.curriculum.c, "seed": seed})
     plot_curve(out)
     return {"iterations": it, "samples": samples, "wall_time_s": wall, "curriculum_c": env.curriculum.c}
-
-
-def add_cli(sub) -> None:
-    p = sub.add_parser("train", help="train the SmoothTurn or baseline policy with PPO (rsl-rl)")
-    p.add_argument("--task", choices=["smoothturn", "baseline"], default="smoothturn")
-    p.add_argument("--num-envs", type=int, default=1024)
-    p.add_argument("--iterations", type=int, default=1000, help="PPO iterations to run (more, when resuming)")
-    p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--out", default=None, help="run directory (default runs/<task>)")
-    p.add_argument("--resume", action="store_true", help="continue from OUT/checkpoint.pt")
-    p.add_argument("--save-every", type=float, default=180.0, help="checkpoint interval [s]")
-    p.add_argument("--max-minutes", type=float, default=None, help="stop (and export) after this wall time")
-    p.add_argument("--threads", type=int, default=0, help="physics threads (0 = all cores)")
-    p.add_argument("--torch-threads", type=int, default=None)
-    p.set_defaults(func=_cli)
-
-
-def _cli(args) -> int:
-    from smoothturn.cli import UserError
-
-    out = args.out or f"runs/{args.task}"
-    try:
-        summary = train(args.task, out, num_envs=args.num_envs, iterations=args.iterations, seed=args.seed,
-                        resume=args.resume, save_every_s=args.save_every, nthread=args.threads,
-                        torch_threads=args.torch_threads, max_minutes=args.max_minutes,
-                        print_fn=lambda s: print(s, flush=True))
-    except FileNotFoundError as exc:
-        raise UserError(str(exc)) from None
-    print(f"done: {summary['iterations']} iterations, {summary['samples'] / 1e6:.2f} M samples, "
-          f"{summary['wall_time_s'] / 60:.1f} min; exported {out}/policy.pt")
-    return 0
