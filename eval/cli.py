@@ -82,7 +82,8 @@ def add_cli(subparsers) -> None:
                    help="built-in track or track file (repeatable; default: the four paper tracks)")
     p.add_argument("--threshold", action="append", metavar="XY,YAW_DEG,XY_STOP,YAW_STOP_DEG", default=[],
                    help="reach thresholds, inf allowed (repeatable; default: the paper's four settings)")
-    p.add_argument("--episodes", type=int, default=512, help="episodes per cell")
+    p.add_argument("--episodes", type=int, default=None,
+                   help="episodes per cell (default: 512 for batched controllers, 32 for unbatched ones such as the MPC)")
     p.add_argument("--seed", type=int, default=0, help="episode i is randomized from (seed, i) alone")
     p.add_argument("--out", default="eval_out", metavar="DIR", help="output directory")
     p.add_argument("--jobs", type=int, default=None, help="cores to use (default: all)")

@@ -68,7 +68,7 @@ def table_markdown(results) -> str:
     ctrls = cfg["controllers"]
     by = {(_th_key(r["thresholds"]), r["controller"], r["track"]): r for r in results.runs}
     lines = ["# Fall rate (FR), success rate (SR) and completion time of successful episodes", "",
-             f"{cfg['episodes']} episodes per cell, seed {cfg['seed']}, time limit {cfg['time_limit']:g} s, "
+             f"{_episodes_text(cfg['episodes'])} episodes per cell, seed {cfg['seed']}, time limit {cfg['time_limit']:g} s, "
              f"sim dt {cfg['sim']['dt']:g} s. Time is mean ± std over successful episodes (— when none). "
              "Best per threshold setting and track in bold (when two or more controllers ran).", ""]
     head = ["(ε_xy, ε_θ)(ε⁺_xy, ε⁺_θ)", "Controller"]
@@ -216,3 +216,13 @@ def _draw_goals(ax, start, goals) -> None:
     ax.set_ylim(lo[1], hi[1])
     if not math.isfinite(float(lo.sum() + hi.sum())):  # pragma: no cover - goals are validated finite
         ax.autoscale()
+
+
+def _episodes_text(episodes) -> str:
+    """``512`` or, per controller, ``smoothturn 512, mpc 32``."""
+    if isinstance(episodes, dict):
+        values = set(episodes.values())
+        if len(values) == 1:
+            return str(values.pop())
+        return ", ".join(f"{k} {v}" for k, v in episodes.items())
+    return str(episodes)

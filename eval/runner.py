@@ -458,7 +458,13 @@ def _as_thresholds(thresholds) -> list[Thresholds]:
     return [t if isinstance(t, Thresholds) else Thresholds.parse(t) for t in thresholds]
 
 
-def evaluate(controllers=None, tracks=None, thresholds=None, episodes: int = 512, seed: int = 0,
+#: Episodes per cell when ``episodes`` is None: the paper's 512 for batched controllers, fewer for
+#: one-env-at-a-time controllers (the MPC costs seconds of CPU per episode).
+DEFAULT_EPISODES_BATCHED = 512
+DEFAULT_EPISODES_UNBATCHED = 32
+
+
+def evaluate(controllers=None, tracks=None, thresholds=None, episodes: int | None = None, seed: int = 0,
              out_dir=None, jobs: int | None = None, time_limit: float = 10.0,
              sim_config: SimConfig | None = None, progress: bool = True, plots: bool = True,
              randomization: Randomization | None = None) -> Results:
@@ -469,7 +475,8 @@ def evaluate(controllers=None, tracks=None, thresholds=None, episodes: int = 512
             ``None`` = the shipped comparison (``stand`` when none is registered).
         tracks: names, track files or :class:`Track` objects; ``None`` = the four paper tracks.
         thresholds: :class:`Thresholds` or ``"XY,YAW_DEG,XY_STOP,YAW_STOP_DEG"`` strings; ``None`` = the paper's four.
-        episodes: episodes per cell; episode ``i`` is randomized from ``(seed, i)`` alone.
+        episodes: episodes per cell; episode ``i`` is randomized from ``(seed, i)`` alone. ``None`` =
+            512 for batched controllers, 32 for unbatched ones (``DEFAULT_EPISODES_*``).
         out_dir: where results, per-episode records and plots go (``None`` = keep in memory). Finished
             cells found there with the same settings are reused, not rerun.
         jobs: cores (physics threads for batched controllers, worker processes for unbatched ones);
@@ -493,7 +500,7 @@ def evaluate(controllers=None, tracks=None, thresholds=None, episodes: int = 512
     sim_config = SimConfig() if sim_config is None else sim_config
     rand = Randomization.evaluation() if randomization is None else randomization
     jobs = int(jobs or os.cpu_count() or 1)
-    if episodes < 1:
+    if episodes is not None and episodes < 1:
         raise EvalError("--episodes must be >= 1")
     if seed < 0:
         raise EvalError("--seed must be >= 0")
@@ -505,11 +512,13 @@ def evaluate(controllers=None, tracks=None, thresholds=None, episodes: int = 512
         ctrl = make(c) if isinstance(c, str) else c
         decimation_for(ctrl.control_dt, sim_config.dt, _controller_key(c))
         probes[_controller_key(c)] = ctrl
+    n_episodes = {k: int(episodes) if episodes is not None else
+                  (DEFAULT_EPISODES_BATCHED if p.batched else DEFAULT_EPISODES_UNBATCHED) for k, p in probes.items()}
     config = {
         "controllers": [_controller_key(c) for c in controllers],
         "tracks": [t.to_json_dict() for t in track_list],
         "thresholds": [thresholds_dict(t) for t in th_list],
-        "episodes": int(episodes), "seed": int(seed), "time_limit": float(time_limit),
+        "episodes": n_episodes, "seed": int(seed), "time_limit": float(time_limit),
         "sim": _jsonable(asdict(replace(sim_config, nthread=jobs))), "randomization": _jsonable(asdict(rand)),
         "jobs": jobs, "smoothturn_version": __version__,
         "lower_bound": {"v_max": go2.TOP_SPEED, "friction": max(rand.friction), "gravity": 9.81,
@@ -522,10 +531,11 @@ def evaluate(controllers=None, tracks=None, thresholds=None, episodes: int = 512
     results = Results(config, [], out)
     plan = [(th, c, t) for th in th_list for c in controllers for t in track_list]
     from .report import write_plots, write_reports
-    bar = _progress(len(plan) * episodes, progress)
+    bar = _progress(sum(n_episodes[_controller_key(c)] for _, c, _ in plan), progress)
     pool = None
     try:
         for th, c, t in plan:
+            episodes = n_episodes[_controller_key(c)]
             key = cell_key(c, t, th, episodes, seed, time_limit, sim_config, rand)
             cell_dir = out / "cells" / _cell_dirname(key) if out is not None else None
             cell = _load_cell(cell_dir, key) if cell_dir is not None else None

@@ -231,7 +231,7 @@ def test_cli_writes_all_outputs(tmp_path, eval_cli):
     def no_constants(c):
         raise AssertionError(f"non-JSON constant {c}")
     data = json.loads((out / "results.json").read_text(), parse_constant=no_constants)
-    assert len(data["runs"]) == 2 and data["config"]["episodes"] == 2
+    assert len(data["runs"]) == 2 and data["config"]["episodes"] == {"stand": 2, "limp": 2}
     assert data["runs"][0]["thresholds"] == {"xy": 0.5, "yaw_deg": "inf", "xy_stop": 0.5, "yaw_stop_deg": "inf"}
     for r in data["runs"]:
         for k in ("success_rate", "fall_rate", "timeout_rate", "error_rate"):
