@@ -1,0 +1,82 @@
+"""Training throughput on the CPU: samples/s of PPO iterations with the time split into physics,
+observation/reward (env), policy inference and PPO update, beside the raw ``mujoco.rollout``
+physics rate of the same envs in the same run.
+
+    python benchmarks/bench_train.py [--envs 1024] [--iterations 3] [--epochs 3] [--steps 24]
+"""
+from __future__ import annotations
+
+import argparse
+import time
+
+import mujoco
+import numpy as np
+import torch
+
+from smoothturn.rl.env import EnvConfig, NavEnv
+from smoothturn.rl.train import PPOConfig, make_runner
+from smoothturn.sim import SimConfig
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--envs", type=int, default=1024)
+    ap.add_argument("--iterations", type=int, default=3)
+    ap.add_argument("--epochs", type=int, default=3)
+    ap.add_argument("--mini-batches", type=int, default=4)
+    ap.add_argument("--steps", type=int, default=24)
+    ap.add_argument("--task", default="smoothturn")
+    args = ap.parse_args()
+    env = NavEnv(EnvConfig.for_task(args.task, num_envs=args.envs, sim=SimConfig(nthread=0)))
+    ppo = PPOConfig(num_steps_per_env=args.steps, num_learning_epochs=args.epochs, num_mini_batches=args.mini_batches)
+    runner = make_runner(env, ppo)
+    alg = runner.alg
+    alg.train_mode()
+    obs = env.get_observations()
+    tot = {"physics": 0.0, "env": 0.0, "inference": 0.0, "update": 0.0}
+    samples = 0
+    t_all = time.perf_counter()
+    for _ in range(args.iterations):
+        with torch.inference_mode():
+            for _ in range(args.steps):
+                t0 = time.perf_counter()
+                actions = alg.act(obs)
+                t1 = time.perf_counter()
+                obs, rew, dones, extras = env.step(actions)
+                t2 = time.perf_counter()
+                alg.process_env_step(obs, rew, dones, extras)
+                t3 = time.perf_counter()
+                tot["inference"] += (t1 - t0) + (t3 - t2)
+                tot["physics"] += env.last_physics_time
+                tot["env"] += (t2 - t1) - env.last_physics_time
+            t0 = time.perf_counter()
+            alg.compute_returns(obs)
+        alg.update()
+        tot["update"] += time.perf_counter() - t0
+        samples += args.steps * args.envs
+    wall = time.perf_counter() - t_all
+    # Raw physics of the same envs (same models, state, decimation), same run.
+    sim = env.sim
+    ctrl = np.repeat(sim._ctrl[:, :1], sim.config.decimation, axis=1)
+    state = sim.state.copy()
+    runner_raw = mujoco.rollout.Rollout(nthread=sim.nthread)
+    out_s = np.zeros_like(sim._out_state)
+    out_d = np.zeros_like(sim._out_sens)
+    n_raw = args.steps * 2
+    t0 = time.perf_counter()
+    for _ in range(n_raw):
+        runner_raw.rollout(sim.models, sim._datas, state, ctrl, control_spec=mujoco.mjtState.mjSTATE_CTRL,
+                           skip_checks=True, nstep=sim.config.decimation, state=out_s, sensordata=out_d)
+        state = out_s[:, -1].copy()
+    raw = n_raw * args.envs / (time.perf_counter() - t0)
+    print(f"task {args.task}, envs {args.envs}, steps/iter {args.steps}, epochs {args.epochs}, "
+          f"mini-batches {args.mini_batches}, torch threads {torch.get_num_threads()}, physics threads {sim.nthread}")
+    print(f"training       : {samples / wall:8.0f} samples/s over {args.iterations} iterations ({wall:.1f} s)")
+    for k, v in tot.items():
+        print(f"  {k:<13}: {v / wall * 100:5.1f} %  ({v:.1f} s)")
+    print(f"raw rollout    : {raw:8.0f} policy steps/s (same envs, physics only)")
+    print(f"training / raw : {samples / wall / raw:.3f}")
+
+
+if __name__ == "__main__":
+    main()
