@@ -10,15 +10,23 @@ Continuous dynamics, linearized about the reference yaw ψ_k of each horizon ste
     dω/dt = I_w⁻¹ Σ r_i × f_i  (I_w = Rz(ψ_k) I_b Rz(ψ_k)ᵀ, r_i foot − CoM),  dv/dt = Σ f_i / m + g,
 
 discretized by forward Euler at ``MPCConfig.dt``. The QP is *condensed*: the states are eliminated,
-``X = Sx x0 + Su U``, and the decision variables are the ``12 N`` forces only:
+``X = Sx x0 + Su U``, and the decision variables are the forces only:
 
     min_U  ½ Uᵀ H U + gᵀ U,   H = Suᵀ Q Su + α I,   g = Suᵀ Q (Sx x0 − X_ref)
-    s.t.   |f_x|, |f_y| ≤ μ f_z   (friction pyramid, 4 rows per foot and step, constant matrix C)
-           fz_min ≤ f_z ≤ fz_max on stance legs, f = 0 on swing legs (box bounds per step)
+    s.t.   |f_x|, |f_y| ≤ μ f_z   (friction pyramid, 4 rows per stance foot and step, matrix C)
+           fz_min ≤ f_z ≤ fz_max, |f_x|, |f_y| ≤ μ fz_max (box bounds, l_box/u_box)
 
-One CasADi ``Function`` maps (x0, X_ref, foot lever arms, reference yaws, weights) to (H, g);
-proxsuite's dense solver is initialised once and then updated and warm-started with the previous
-solution shifted by one step.
+One CasADi ``Function`` maps (x0, X_ref, foot lever arms, reference yaws, weights) to the full
+``12 N`` (H, g); the QP handed to proxsuite keeps only the rows/columns of the *stance* forces
+(swing forces are 0 by construction). Typically 60–75 of the 120 variables remain.
+
+Why (measured on recorded track-episode QPs): the earlier form kept all 120 variables and pinned
+the swing forces with ``l_box = u_box = 0``; with ``eps_abs`` 1e-4 N and H's eigenvalues
+spanning 1e-5…5 proxsuite occasionally stalled and reported ``PRIMAL_INFEASIBLE`` (9 of 484
+solves; a cold retry did not help) although f = 0 is always feasible. The reduced QP with
+``eps_abs`` 1e-3 N and a tighter infeasibility test (``eps_primal_inf`` 1e-9) solved all 484
+(median 7 iterations) and is ~7× cheaper. Each solve builds a fresh dense QP of its size (init
+≈ 0.1 ms) and warm-starts the primal with the previous solution shifted by one step.
 
 Failure handling (:meth:`ConvexMPC.solve`): if the solver does not report ``PROXQP_SOLVED`` (or
 returns non-finite forces or violates the constraints by more than 1 N), the previous solution
@@ -68,7 +76,12 @@ class MPCConfig:
     #: state weights for (roll, pitch, yaw, x, y, z, ωx, ωy, ωz, vx, vy, vz)
     q_weights: tuple = (50.0, 50.0, 30.0, 20.0, 20.0, 200.0, 1.0, 1.0, 1.0, 5.0, 5.0, 1.0)
     alpha: float = 1e-5  #: force regularization
-    eps_abs: float = 1e-4  #: proxsuite absolute tolerance
+    #: proxsuite absolute tolerance (primal residual in N). 1e-4 N was far below what matters and,
+    #: with H's eigenvalues spanning 1e-5…5, made proxsuite stall and report PRIMAL_INFEASIBLE.
+    eps_abs: float = 1e-3
+    #: proxsuite's infeasibility-detection tolerance (default 1e-4); tighter so that a slow but
+    #: feasible solve is not declared infeasible (the QP is always feasible: f = 0)
+    eps_primal_inf: float = 1e-9
     max_iter: int = 200
 
 
@@ -139,9 +152,7 @@ class ConvexMPC:
         self.fun = build_qp_function(self.mass, self.inertia_b, cfg)
         N = cfg.horizon
         self.n = NU * N
-        self.C = friction_pyramid(cfg.mu, N)
-        self.l = np.full(self.C.shape[0], -1e20)
-        self.u = np.zeros(self.C.shape[0])
+        self._pyramids: dict[int, np.ndarray] = {}  #: friction-pyramid matrix per number of stance feet
         self.q = np.r_[np.asarray(cfg.q_weights, dtype=float), 0.0]
         self.qp = None
         self.prev_u: np.ndarray | None = None
@@ -177,43 +188,46 @@ class ConvexMPC:
 
         ``x0 (13,)``, ``xref (13, N)``, ``r (12, N)`` foot − CoM [m, world], ``yaw (N,)``,
         ``contacts (N, 4)`` bool stance schedule.
+
+        Only the stance forces are decision variables (see the module notes): the rows and columns
+        of swing forces are dropped from H and g, which fixes them at 0 without degenerate
+        ``l_box = u_box`` bounds and makes the QP 40–60 % smaller.
         """
         N = self.cfg.horizon
         contacts = np.asarray(contacts, dtype=bool).reshape(N, 4)
         t0 = time.perf_counter()
         H, g = self.matrices(x0, xref, r, yaw)
         lb, ub = self.bounds(contacts)
+        feet = np.flatnonzero(contacts.reshape(-1))
+        idx = (3 * feet[:, None] + np.arange(3)).reshape(-1)
+        nf = feet.size
         t1 = time.perf_counter()
         self.build_times.append(t1 - t0)
-        ok = False
+        ok, U = False, None
         try:
             if not (np.isfinite(H).all() and np.isfinite(g).all()):
                 raise FloatingPointError("non-finite QP matrices")
-            if self.qp is None:
-                self.qp = proxsuite.proxqp.dense.QP(self.n, 0, self.C.shape[0], True)
-                self.qp.settings.eps_abs = self.cfg.eps_abs
-                self.qp.settings.eps_rel = 0.0
-                self.qp.settings.max_iter = self.cfg.max_iter
-                self.qp.settings.initial_guess = proxsuite.proxqp.InitialGuess.WARM_START
-                self.qp.init(H, g, None, None, self.C, self.l, self.u, lb, ub)
-            else:
-                self.qp.update(H=H, g=g, l_box=lb, u_box=ub)
+            if nf == 0:
+                raise ValueError("no stance foot in the horizon")
+            Hr, gr, lbr, ubr = H[np.ix_(idx, idx)], g[idx], lb[idx], ub[idx]
             x_ws = self._shifted(contacts)
+            x_ws = (self._static(contacts) if x_ws is None else x_ws).reshape(-1)[idx]
             t1 = time.perf_counter()
             c1 = time.thread_time()
-            if x_ws is None:
-                self.qp.solve(self._static(contacts).reshape(-1), None, None)
-            else:
-                self.qp.solve(x_ws.reshape(-1), None, None)
+            self.qp = qp = self._new_qp(nf)
+            qp.init(Hr, gr, None, None, self._pyramid(nf), np.full(4 * nf, -1e20), np.zeros(4 * nf), lbr, ubr)
+            qp.solve(np.clip(x_ws, lbr, ubr), None, None)
             self.solve_times.append(time.perf_counter() - t1)
             self.solve_cpu_times.append(time.thread_time() - c1)
-            ok, U = self._check(lb, ub)
-            if not ok:  # a warm start can stall proxsuite: one cold retry before the fallback
+            ok, Ur = self._check(nf, lbr, ubr)
+            if not ok:  # one cold retry before the fallback
                 self.retry_count += 1
-                self.qp.settings.initial_guess = proxsuite.proxqp.InitialGuess.NO_INITIAL_GUESS
-                self.qp.solve()
-                self.qp.settings.initial_guess = proxsuite.proxqp.InitialGuess.WARM_START
-                ok, U = self._check(lb, ub)
+                qp.settings.initial_guess = proxsuite.proxqp.InitialGuess.NO_INITIAL_GUESS
+                qp.solve()
+                ok, Ur = self._check(nf, lbr, ubr)
+            if ok:
+                U = np.zeros(self.n)
+                U[idx] = Ur
         except Exception as exc:  # solver failure of any kind → fallback below
             self.last_status = f"error: {exc}"
         if ok:
@@ -224,18 +238,38 @@ class ConvexMPC:
         self.prev_u = forces.copy()
         return forces, ok
 
-    def _check(self, lb, ub):
+    def _new_qp(self, nf: int):
+        """Dense proxsuite QP for ``nf`` stance feet over the horizon (3 nf variables, 4 nf rows + box)."""
+        cfg = self.cfg
+        qp = proxsuite.proxqp.dense.QP(3 * nf, 0, 4 * nf, True)
+        st = qp.settings
+        st.eps_abs = cfg.eps_abs
+        st.eps_rel = 0.0
+        st.max_iter = cfg.max_iter
+        st.eps_primal_inf = cfg.eps_primal_inf
+        st.eps_dual_inf = cfg.eps_primal_inf
+        st.initial_guess = proxsuite.proxqp.InitialGuess.WARM_START
+        return qp
+
+    def _pyramid(self, nf: int) -> np.ndarray:
+        C = self._pyramids.get(nf)
+        if C is None:
+            blk = np.array([[1, 0, -self.cfg.mu], [-1, 0, -self.cfg.mu], [0, 1, -self.cfg.mu], [0, -1, -self.cfg.mu]])
+            C = self._pyramids[nf] = np.kron(np.eye(nf), blk)
+        return C
+
+    def _check(self, nf, lb, ub):
         res = self.qp.results
         status = res.info.status
         self.last_status = str(status).split(".")[-1]
         U = np.array(res.x)
         ok = (status == proxsuite.proxqp.QPSolverOutput.PROXQP_SOLVED and np.isfinite(U).all()
-              and self._violation(U, lb, ub) < 1.0)
+              and self._violation(self._pyramid(nf), U, lb, ub) < 1.0)
         return ok, U
 
-    def _violation(self, U, lb, ub) -> float:
-        cu = self.C @ U
-        return float(max(np.max(cu - self.u, initial=0.0), np.max(lb - U, initial=0.0), np.max(U - ub, initial=0.0)))
+    @staticmethod
+    def _violation(C, U, lb, ub) -> float:
+        return float(max(np.max(C @ U, initial=0.0), np.max(lb - U, initial=0.0), np.max(U - ub, initial=0.0)))
 
     def _shifted(self, contacts):
         if self.prev_u is None:
