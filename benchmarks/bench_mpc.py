@@ -93,7 +93,7 @@ def main(argv=None) -> int:
                        realtime_factor_wall=sim_s / (wall1 + wall2))
     print(f"QP (proxsuite dense, stance forces only: 3 per stance foot-step, 4 pyramid rows each + box; thread CPU): median {out['qp']['median_ms']:.3f} ms, "
           f"p99 {out['qp']['p99_ms']:.3f} ms over {qp.size} solves (wall median {out['qp']['wall_median_ms']:.3f}, "
-          f"p99 {out['qp']['wall_p99_ms']:.3f}); CasADi H,g {out["qp"]["build_median_ms"]:.3f} ms wall; "
+          f"p99 {out['qp']['wall_p99_ms']:.3f}); CasADi H,g {out['qp']['build_median_ms']:.3f} ms wall; "
           f"fallbacks {out['qp']['failures']}")
     print(f"controller + simulation: {out['cost']['cpu_s_per_sim_s']:.3f} CPU s per simulated s "
           f"= {out['cost']['realtime_factor_cpu']:.2f}x real time (wall: {out['cost']['realtime_factor_wall']:.2f}x)")
