@@ -59,6 +59,8 @@ def test_friction_cone_and_swing_legs_hold(ctrl):
         contacts = rng.random((N, 4)) < 0.6
         contacts[:, 0] |= ~contacts.any(1)  # at least one foot down
         forces, ok = mpc.solve(x0, xref, r, yaw, contacts)
+        assert ok, mpc.last_status  # the QP is always feasible (f = 0): no fallback
+        assert mpc.qp.model.dim == 3 * contacts.sum()  # only stance forces are variables
         assert np.isfinite(forces).all()
         fz = forces[..., 2]
         tol = 1e-2

@@ -44,10 +44,12 @@ class MPCControllerConfig:
     swing: SwingConfig = field(default_factory=SwingConfig)
     mpc_every: int = 6  #: act() calls per MPC solve (control_dt · mpc_every should equal mpc.dt)
     base_height: float = 0.30  #: reference base height [m]
-    v_max: float = 2.0  #: planner planar speed limit [m/s]
-    a_max: float = 2.5  #: planner planar acceleration limit [m/s²]
-    yaw_rate_max: float = 2.5  #: planner yaw rate limit [rad/s]
-    yaw_acc_max: float = 8.0  #: planner yaw acceleration limit [rad/s²]
+    #: planner limits. 2.2 / 3.0 / 3.0 / 12 (was 2.0 / 2.5 / 2.5 / 8): 0.4–0.6 s faster per track in
+    #: 2-episode checks; v_max 2.5 fell on 120zigzag/150zigzag and missed 60cw goals (recoveries).
+    v_max: float = 2.2  #: planner planar speed limit [m/s]
+    a_max: float = 3.0  #: planner planar acceleration limit [m/s²]
+    yaw_rate_max: float = 3.0  #: planner yaw rate limit [rad/s]
+    yaw_acc_max: float = 12.0  #: planner yaw acceleration limit [rad/s²]
     max_pos_error: float = 0.25  #: reference position clipped to this distance from the robot [m]
     #: the yaw reference is the planner's yaw this many seconds ahead [s]. The planner
     #: time-synchronizes yaw with the position, so after a sharp corner the heading lags the path
