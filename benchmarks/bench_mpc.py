@@ -83,17 +83,18 @@ def main(argv=None) -> int:
     qp = np.array(c1.mpc.solve_cpu_times + c2.mpc.solve_cpu_times) * 1e3
     qpw = np.array(c1.mpc.solve_times + c2.mpc.solve_times) * 1e3
     build = np.array(c1.mpc.build_times + c2.mpc.build_times) * 1e3
+    build_cpu = np.array(c1.mpc.build_cpu_times + c2.mpc.build_cpu_times) * 1e3
     sim_s = float(t[-1] + t2[-1])
     cpu = cpu1 + cpu2
     out["qp"] = dict(n=int(qp.size), median_ms=float(np.median(qp)), p99_ms=float(np.percentile(qp, 99)),
                      wall_median_ms=float(np.median(qpw)), wall_p99_ms=float(np.percentile(qpw, 99)),
-                     build_median_ms=float(np.median(build)),
+                     build_median_ms=float(np.median(build)), build_cpu_median_ms=float(np.median(build_cpu)),
                      failures=int(c1.mpc.fail_count + c2.mpc.fail_count))
     out["cost"] = dict(cpu_s_per_sim_s=cpu / sim_s, realtime_factor_cpu=sim_s / cpu,
                        realtime_factor_wall=sim_s / (wall1 + wall2))
     print(f"QP (proxsuite dense, stance forces only: 3 per stance foot-step, 4 pyramid rows each + box; thread CPU): median {out['qp']['median_ms']:.3f} ms, "
           f"p99 {out['qp']['p99_ms']:.3f} ms over {qp.size} solves (wall median {out['qp']['wall_median_ms']:.3f}, "
-          f"p99 {out['qp']['wall_p99_ms']:.3f}); CasADi H,g {out['qp']['build_median_ms']:.3f} ms wall; "
+          f"p99 {out['qp']['wall_p99_ms']:.3f}); CasADi H,g {out['qp']['build_cpu_median_ms']:.3f} ms CPU ({out['qp']['build_median_ms']:.3f} wall); "
           f"fallbacks {out['qp']['failures']}")
     print(f"controller + simulation: {out['cost']['cpu_s_per_sim_s']:.3f} CPU s per simulated s "
           f"= {out['cost']['realtime_factor_cpu']:.2f}x real time (wall: {out['cost']['realtime_factor_wall']:.2f}x)")

@@ -159,7 +159,8 @@ class ConvexMPC:
         self.prev_contacts: np.ndarray | None = None
         self.solve_times: list[float] = []  #: wall seconds per proxsuite solve (the QP only)
         self.solve_cpu_times: list[float] = []  #: CPU seconds of this thread per solve
-        self.build_times: list[float] = []  #: seconds per CasADi matrix evaluation
+        self.build_times: list[float] = []  #: wall seconds per CasADi matrix evaluation (+ reduction)
+        self.build_cpu_times: list[float] = []  #: CPU seconds of this thread per matrix evaluation
         self.fail_count = 0  #: solves that ended in the fallback
         self.retry_count = 0  #: warm-started solves that failed and were retried cold
         self.fallback_shift_count = 0
@@ -195,14 +196,14 @@ class ConvexMPC:
         """
         N = self.cfg.horizon
         contacts = np.asarray(contacts, dtype=bool).reshape(N, 4)
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.thread_time()
         H, g = self.matrices(x0, xref, r, yaw)
         lb, ub = self.bounds(contacts)
         feet = np.flatnonzero(contacts.reshape(-1))
         idx = (3 * feet[:, None] + np.arange(3)).reshape(-1)
         nf = feet.size
-        t1 = time.perf_counter()
-        self.build_times.append(t1 - t0)
+        self.build_times.append(time.perf_counter() - t0)
+        self.build_cpu_times.append(time.thread_time() - c0)
         ok, U = False, None
         try:
             if not (np.isfinite(H).all() and np.isfinite(g).all()):
