@@ -458,10 +458,10 @@ def _as_thresholds(thresholds) -> list[Thresholds]:
     return [t if isinstance(t, Thresholds) else Thresholds.parse(t) for t in thresholds]
 
 
-#: Episodes per cell when ``episodes`` is None: the paper's 512 for batched controllers, fewer for
+#: Episodes per cell when ``episodes`` is None: 256 for batched controllers (the paper used 512), fewer for
 #: one-env-at-a-time controllers (the MPC costs seconds of CPU per episode).
-DEFAULT_EPISODES_BATCHED = 512
-DEFAULT_EPISODES_UNBATCHED = 32
+DEFAULT_EPISODES_BATCHED = 256
+DEFAULT_EPISODES_UNBATCHED = 16
 
 
 def evaluate(controllers=None, tracks=None, thresholds=None, episodes: int | None = None, seed: int = 0,
@@ -476,7 +476,7 @@ def evaluate(controllers=None, tracks=None, thresholds=None, episodes: int | Non
         tracks: names, track files or :class:`Track` objects; ``None`` = the four paper tracks.
         thresholds: :class:`Thresholds` or ``"XY,YAW_DEG,XY_STOP,YAW_STOP_DEG"`` strings; ``None`` = the paper's four.
         episodes: episodes per cell; episode ``i`` is randomized from ``(seed, i)`` alone. ``None`` =
-            512 for batched controllers, 32 for unbatched ones (``DEFAULT_EPISODES_*``).
+            256 for batched controllers, 16 for unbatched ones (``DEFAULT_EPISODES_*``).
         out_dir: where results, per-episode records and plots go (``None`` = keep in memory). Finished
             cells found there with the same settings are reused, not rerun.
         jobs: cores (physics threads for batched controllers, worker processes for unbatched ones);
