@@ -44,12 +44,16 @@ class MPCControllerConfig:
     swing: SwingConfig = field(default_factory=SwingConfig)
     mpc_every: int = 6  #: act() calls per MPC solve (control_dt · mpc_every should equal mpc.dt)
     base_height: float = 0.30  #: reference base height [m]
-    #: planner limits. 2.2 / 3.0 / 3.0 / 12 (was 2.0 / 2.5 / 2.5 / 8): 0.4–0.6 s faster per track in
-    #: 2-episode checks; v_max 2.5 fell on 120zigzag/150zigzag and missed 60cw goals (recoveries).
-    v_max: float = 2.2  #: planner planar speed limit [m/s]
-    a_max: float = 3.0  #: planner planar acceleration limit [m/s²]
+    #: planner limits. v_max 1.8 m/s, a 2.5 m/s², yaw 3 rad/s, 8 rad/s². Faster limits fell in the
+    #: 32-episode eval: v 2.2 / a 3 / yaw 3, 12 fell on 8 of 32 60cw episodes (floor μ 0.60–0.83, at
+    #: the corners, ~2 m/s: late touchdowns, fz saturating at fz_max); v 2.2 / a 2.5 / yaw 8 still
+    #: fell on 4 of 5 of those, the earlier 2.0 / 2.5 / 2.5 / 8 on 1 of 3; v 1.8 on none of 4.
+    v_max: float = 1.8  #: planner planar speed limit [m/s]
+    a_max: float = 2.5  #: planner planar acceleration limit [m/s²]
     yaw_rate_max: float = 3.0  #: planner yaw rate limit [rad/s]
-    yaw_acc_max: float = 12.0  #: planner yaw acceleration limit [rad/s²]
+    yaw_acc_max: float = 8.0  #: planner yaw acceleration limit [rad/s²]
+    #: planner corner speed ``v_max cos(turn/2)^corner_exponent`` at a goal (PlannerConfig)
+    corner_exponent: float = 1.0
     max_pos_error: float = 0.25  #: reference position clipped to this distance from the robot [m]
     #: the yaw reference is the planner's yaw this many seconds ahead [s]. The planner
     #: time-synchronizes yaw with the position, so after a sharp corner the heading lags the path
@@ -112,7 +116,8 @@ class MPCController(Controller):
         c = self.cfg
         limits = PlannerLimits(v_max=c.v_max, a_max=c.a_max, j_max=6 * c.a_max, yaw_rate_max=c.yaw_rate_max,
                                yaw_acc_max=c.yaw_acc_max, yaw_jerk_max=6 * c.yaw_acc_max)
-        pc = PlannerConfig(limits=limits, dt=c.mpc.dt, horizon_steps=c.mpc.horizon)
+        pc = PlannerConfig(limits=limits, dt=c.mpc.dt, horizon_steps=c.mpc.horizon,
+                           corner_exponent=c.corner_exponent)
         return StopAndGoPlanner(pc) if self.stop_and_go else LookaheadPlanner(pc)
 
     # ----------------------------------------------------------------- reset
