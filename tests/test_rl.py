@@ -136,3 +136,18 @@ def test_train_resume_export_roundtrip(tmp_path):
 def test_resume_without_checkpoint_is_clear(tmp_path):
     with pytest.raises(FileNotFoundError, match="no checkpoint"):
         train("baseline", tmp_path / "none", num_envs=4, iterations=1, ppo=SMALL_PPO, resume=True)
+
+
+def test_baseline_only_positive_rewards_keeps_termination_penalty():
+    """Baseline step rewards are ≥ 0 except the fall penalty (−100 · dt), so falling early never pays."""
+    env = NavEnv(EnvConfig.for_task("baseline", num_envs=8))
+    assert env.cfg.only_positive_rewards
+    seen_fall = False
+    for _ in range(40):
+        _, r, d, _ = env.step(torch.randn(8, 12) * 3)
+        fell = d.numpy() & ~(env.episode_length_buf.numpy() > 0)  # reset this step
+        r = r.numpy()
+        assert (r >= -100 * env.dt - 1e-6).all()
+        assert (r[r < 0] == pytest.approx(-100 * env.dt)) if (r < 0).any() else True
+        seen_fall |= bool((r < 0).any())
+    assert seen_fall

@@ -86,6 +86,11 @@ class EnvConfig:
     randomization: Randomization = field(default_factory=Randomization.training)
     obs_noise: bool = True  #: ABS/legged_gym uniform noise on the actor observation
     action_clip: float = 5.0
+    #: legged_gym's ``only_positive_rewards``: clip the step reward (all terms but termination) at 0
+    #: from below, so that ending an episode early never pays. On for the baseline, whose ABS task
+    #: terms are time-gated and leave early episodes with only penalties (without it the policy
+    #: learned to fall at once).
+    only_positive_rewards: bool = False
     soft_joint_pos_limit: float = 0.95
     soft_joint_vel_limit: float = 0.9
     soft_torque_limit: float = 0.85
@@ -96,6 +101,7 @@ class EnvConfig:
         if task == "smoothturn":
             return cls(task="smoothturn", num_goals=2, n_lookahead=2, rewards=RewardWeights.smoothturn(), **overrides)
         if task == "baseline":
+            overrides.setdefault("only_positive_rewards", True)
             return cls(task="baseline", num_goals=1, n_lookahead=1, rewards=RewardWeights.baseline(), **overrides)
         raise ValueError(f"unknown task {task!r}: expected 'smoothturn' or 'baseline'")
 
@@ -333,11 +339,17 @@ class NavEnv:
         terms["no_contact"] = r_no_contact(st.foot_contact)
         terms["termination"] = fallen.astype(float)
         total = np.zeros(self.num_envs)
+        term = np.zeros(self.num_envs)
         for name in self.term_names:
             r = getattr(w, name) * terms[name] * self.dt
             self._episode_sums[name] += r
-            total += r
-        return np.nan_to_num(total, nan=0.0, posinf=0.0, neginf=0.0)
+            if name == "termination":
+                term += r
+            else:
+                total += r
+        if cfg.only_positive_rewards:
+            total = np.clip(total, 0.0, None)
+        return np.nan_to_num(total + term, nan=0.0, posinf=0.0, neginf=0.0)
 
     def _compute_obs(self, st: RobotState) -> TensorDict:
         B = self.num_envs
