@@ -14,6 +14,8 @@ def add_cli(sub) -> None:
     p.add_argument("--max-minutes", type=float, default=None, help="stop (and export) after this wall time")
     p.add_argument("--threads", type=int, default=0, help="physics threads (0 = all cores)")
     p.add_argument("--torch-threads", type=int, default=None)
+    p.add_argument("--thresholds", default=None, metavar="XY,YAW_DEG,XY_STOP,YAW_STOP_DEG",
+                   help="reach thresholds during training (default: the paper's 0.1 m, 5° for both)")
     p.set_defaults(func=_cli)
 
 
@@ -22,10 +24,17 @@ def _cli(args) -> int:
     from smoothturn.rl.train import train
 
     out = args.out or f"runs/{args.task}"
+    overrides = {}
+    if args.thresholds:
+        from smoothturn.task import Thresholds
+        try:
+            overrides["thresholds"] = Thresholds.parse(args.thresholds)
+        except ValueError as exc:
+            raise UserError(f"--thresholds: {exc}") from None
     try:
         summary = train(args.task, out, num_envs=args.num_envs, iterations=args.iterations, seed=args.seed,
                         resume=args.resume, save_every_s=args.save_every, nthread=args.threads,
-                        torch_threads=args.torch_threads, max_minutes=args.max_minutes,
+                        torch_threads=args.torch_threads, max_minutes=args.max_minutes, env_overrides=overrides,
                         print_fn=lambda s: print(s, flush=True))
     except FileNotFoundError as exc:
         raise UserError(str(exc)) from None

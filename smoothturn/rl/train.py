@@ -108,6 +108,21 @@ def export_policy(out_dir: Path, runner, env_cfg: EnvConfig, extra: dict) -> Pat
     return out_dir / "policy.pt"
 
 
+def truncate_progress(csv_path: Path, last_iteration: int) -> None:
+    """Drop rows after ``last_iteration`` (written after the checkpoint a resumed run starts from)."""
+    rows = list(csv.DictReader(csv_path.open()))
+    if not rows:
+        return
+    keep = {}
+    for r in rows:
+        if int(r["iteration"]) <= last_iteration:
+            keep[int(r["iteration"])] = r
+    with csv_path.open("w", newline="") as f:
+        w = csv.DictWriter(f, fieldnames=list(rows[0].keys()))
+        w.writeheader()
+        w.writerows(keep[k] for k in sorted(keep))
+
+
 def plot_curve(out_dir: Path) -> Path | None:
     path = out_dir / "progress.csv"
     if not path.exists():
@@ -174,6 +189,8 @@ def train(task: str, out_dir: str | Path, num_envs: int = 1024, iterations: int 
     csv_path = out / "progress.csv"
     fields = ["iteration", "samples", "wall_time", "samples_per_s", "mean_reward", "episode_length", "goal_success",
               "fall_rate", "curriculum_c", "physics_s", "env_s", "update_s"]
+    if resume and csv_path.exists():
+        truncate_progress(csv_path, it0)
     new_csv = not csv_path.exists() or not resume
     csv_file = csv_path.open("w" if new_csv else "a", newline="")
     csv_w = csv.DictWriter(csv_file, fieldnames=fields)
