@@ -31,7 +31,8 @@ class RewardWeights:
     Task terms: ``seq`` is SmoothTurn's sequential goal-reaching reward (paper Eq. 3; weight ours).
     ``progress`` (ours, not in the paper) rewards velocity toward the current goal: a shaping term
     that makes the tiny CPU budget (≈ 1/10 of the paper's samples) enough; set 0 for the paper's
-    reward. Baseline terms follow ABS's legged_gym config (DESIGN.md): ``pos_soft``, ``pos_tight``,
+    reward. Both policies get it (the baseline with ABS's terms alone stood still 2 m short of the
+    goal, its stall penalty's edge, for 4 M samples). Baseline terms follow ABS's legged_gym config (DESIGN.md): ``pos_soft``, ``pos_tight``,
     ``heading``, ``agility``, ``stall``, ``stand``. Regularization (both policies, ABS values):
     torques, joint vel/acc, action rate, base z velocity, roll/pitch rates, orientation, joint
     position/velocity/torque soft limits, no-foot-in-contact, and ``termination`` on a fall.
@@ -64,7 +65,7 @@ class RewardWeights:
 
     @classmethod
     def baseline(cls) -> "RewardWeights":
-        return cls(pos_soft=60.0, pos_tight=60.0, heading=30.0, agility=10.0, stall=-20.0, stand=-10.0)
+        return cls(pos_soft=60.0, pos_tight=60.0, heading=30.0, agility=10.0, stall=-20.0, stand=-10.0, progress=2.0)
 
 
 @dataclass(frozen=True)
