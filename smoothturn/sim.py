@@ -326,7 +326,7 @@ class Simulation:
         """
         B = self.num_envs
         q, dq, kp, kd, tau = cmd.as_arrays(B)
-        bad = ~cmd.finite_mask() if np.ndim(cmd.q) == 2 else ~np.isfinite(np.stack([q, dq, kp, kd, tau])).all((0, 2))
+        bad = ~np.isfinite(np.stack([q, dq, kp, kd, tau])).all(axis=(0, 2))
         if bad.any():
             raise ValueError(f"non-finite MotorCommand for envs {np.flatnonzero(bad).tolist()}")
         changed = np.flatnonzero(np.any((kp != self.kp) | (kd != self.kd), axis=1))

@@ -48,9 +48,8 @@ def test_controller_observation_matches_training_observation():
     ctrl = PolicyController.__new__(PolicyController)
     ctrl.n_lookahead = 2
     ctrl._last_action = env.actions.copy()
-    ctrl._last_contact = env.last_contact.copy()
     st = env.state
-    # controller's previous contact = env's contact one step earlier: rebuild from env memory
+    # Same previous-contact memory on both sides (the filtered contact is this step OR the last).
     t_left = 1.0 - env.episode_length_buf.numpy() / env.max_episode_length
     cmd = Commands(lookahead_b=env.tracker.lookahead(st.pose_w), goals_w=env.tracker.goals_w,
                    num_goals=env.tracker.num_goals, k=env.tracker.k, time_left=t_left * 8.0,
@@ -86,6 +85,7 @@ def test_reward_terms_on_hand_made_states():
 
 
 def test_env_rewards_finite_and_falls_terminate():
+    torch.manual_seed(0)
     env = NavEnv(EnvConfig.for_task("smoothturn", num_envs=8))
     done_any = False
     for _ in range(60):  # limp-ish large random actions → falls and resets
@@ -140,12 +140,12 @@ def test_resume_without_checkpoint_is_clear(tmp_path):
 
 def test_baseline_only_positive_rewards_keeps_termination_penalty():
     """Baseline step rewards are ≥ 0 except the fall penalty (−100 · dt), so falling early never pays."""
+    torch.manual_seed(0)
     env = NavEnv(EnvConfig.for_task("baseline", num_envs=8))
     assert env.cfg.only_positive_rewards
     seen_fall = False
     for _ in range(40):
         _, r, d, _ = env.step(torch.randn(8, 12) * 3)
-        fell = d.numpy() & ~(env.episode_length_buf.numpy() > 0)  # reset this step
         r = r.numpy()
         assert (r >= -100 * env.dt - 1e-6).all()
         assert (r[r < 0] == pytest.approx(-100 * env.dt)) if (r < 0).any() else True
