@@ -32,7 +32,11 @@ class RewardWeights:
     ``progress`` (ours, not in the paper) rewards velocity toward the current goal: a shaping term
     that makes the tiny CPU budget (≈ 1/10 of the paper's samples) enough; set 0 for the paper's
     reward. Both policies get it (the baseline with ABS's terms alone stood still 2 m short of the
-    goal, its stall penalty's edge, for 4 M samples). Baseline terms follow ABS's legged_gym config (DESIGN.md): ``pos_soft``, ``pos_tight``,
+    goal, its stall penalty's edge, for 4 M samples). ``stand`` is ABS's −10 cut to −1: the Go2 at
+    kp 25 cannot hold the default pose still (it tips backwards), so any stable stance at the goal
+    deviates from it; at −10 the SmoothTurn policy run in the baseline env paid −266 per episode in
+    ``stand`` against +219 from the goal terms, so reaching the goal early lost reward.
+    Baseline terms follow ABS's legged_gym config (DESIGN.md): ``pos_soft``, ``pos_tight``,
     ``heading``, ``agility``, ``stall``, ``stand``. Regularization (both policies, ABS values):
     torques, joint vel/acc, action rate, base z velocity, roll/pitch rates, orientation, joint
     position/velocity/torque soft limits, no-foot-in-contact, and ``termination`` on a fall.
@@ -65,7 +69,7 @@ class RewardWeights:
 
     @classmethod
     def baseline(cls) -> "RewardWeights":
-        return cls(pos_soft=60.0, pos_tight=60.0, heading=30.0, agility=10.0, stall=-20.0, stand=-10.0, progress=2.0)
+        return cls(pos_soft=60.0, pos_tight=60.0, heading=30.0, agility=10.0, stall=-20.0, stand=-1.0, progress=2.0)
 
 
 @dataclass(frozen=True)
