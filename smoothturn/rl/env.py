@@ -36,6 +36,11 @@ class RewardWeights:
     kp 25 cannot hold the default pose still (it tips backwards), so any stable stance at the goal
     deviates from it; at −10 the SmoothTurn policy run in the baseline env paid −266 per episode in
     ``stand`` against +219 from the goal terms, so reaching the goal early lost reward.
+    The baseline's ``progress`` is 5, not 2: ABS's only ungated drive (agility, 10 × v/4.5) plus
+    progress 2 paid ≈ 4 /s per m/s toward the goal, about what walking cost in regularization, so
+    with ``only_positive_rewards`` the policy stood still for 3 M samples (the gated goal terms
+    6 s later are discounted by 0.99^300 ≈ 0.05); 5 gives ≈ 7 /s per m/s, the drive SmoothTurn
+    gets from its sequential reward plus progress.
     Baseline terms follow ABS's legged_gym config (DESIGN.md): ``pos_soft``, ``pos_tight``,
     ``heading``, ``agility``, ``stall``, ``stand``. Regularization (both policies, ABS values):
     torques, joint vel/acc, action rate, base z velocity, roll/pitch rates, orientation, joint
@@ -69,7 +74,7 @@ class RewardWeights:
 
     @classmethod
     def baseline(cls) -> "RewardWeights":
-        return cls(pos_soft=60.0, pos_tight=60.0, heading=30.0, agility=10.0, stall=-20.0, stand=-1.0, progress=2.0)
+        return cls(pos_soft=60.0, pos_tight=60.0, heading=30.0, agility=10.0, stall=-20.0, stand=-1.0, progress=5.0)
 
 
 @dataclass(frozen=True)
