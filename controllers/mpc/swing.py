@@ -7,8 +7,7 @@ Foothold for a leg touching down in ``t_td`` seconds::
 ``p_hip(t_td)`` is the hip's nominal foot point carried forward along the reference (position
 plus the yaw turned by ``ω_des t_td``); the second term centres the stance on the hip; the third
 is the velocity feedback; the last the centripetal (turning) correction. The offset from the hip
-is clipped, in the touchdown yaw frame, to ``max_reach`` m forward/backward and ``max_reach_lateral``
-m sideways (the hip's ab/adduction reaches far less sideways than the leg swings fore and aft).
+is clipped to ``max_reach`` m.
 
 Swing: horizontal cubic Bézier (control points p0, p0, pf, pf: zero velocity at both ends),
 vertical two cubic Béziers up to ``apex`` above the higher end and down again.
@@ -26,10 +25,7 @@ GRAVITY = 9.81
 class SwingConfig:
     apex: float = 0.08  #: swing height above the lift-off/touch-down points [m]
     k_v: float = 0.08  #: Raibert velocity feedback gain [s]
-    max_reach: float = 0.25  #: max forward/backward foothold offset from the nominal point [m]
-    #: max sideways foothold offset [m]. Unclipped (0.25 m) footholds 0.4 m left of the trunk in
-    #: fast 150° turns folded the swing leg until its knee touched the ground at touchdown.
-    max_reach_lateral: float = 0.12
+    max_reach: float = 0.25  #: max horizontal foothold offset from the nominal point [m]
     kp: tuple = (500.0, 500.0, 400.0)  #: Cartesian stiffness [N/m] (x, y, z)
     kd: tuple = (12.0, 12.0, 10.0)  #: Cartesian damping [N·s/m]
     joint_kd: float = 0.5  #: extra joint damping on swing legs, applied every physics step [N·m·s/rad]
@@ -46,9 +42,9 @@ def raibert_foothold(nominal_b: np.ndarray, base_pos_w: np.ndarray, yaw: float, 
     v = v_w[:2]
     centripetal = 0.5 * np.sqrt(height / GRAVITY) * np.array([v[1] * yaw_rate_des, -v[0] * yaw_rate_des])
     off = v_des_w[:2] * t_stance / 2 + cfg.k_v * (v - v_des_w[:2]) + centripetal
-    fwd = np.clip(c * off[0] + s * off[1], -cfg.max_reach, cfg.max_reach)
-    lat = np.clip(-s * off[0] + c * off[1], -cfg.max_reach_lateral, cfg.max_reach_lateral)
-    off = np.array([c * fwd - s * lat, s * fwd + c * lat])
+    n = np.linalg.norm(off)
+    if n > cfg.max_reach:
+        off *= cfg.max_reach / n
     return np.array([hip[0] + off[0], hip[1] + off[1], ground_z])
 
 
