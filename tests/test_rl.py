@@ -70,6 +70,11 @@ def test_reward_terms_on_hand_made_states():
     goal = np.array([[2.0, 0, 0]] * 3)
     v = np.array([[1.5, 0, 0], [-1.5, 0, 0], [9.0, 0, 0]])
     np.testing.assert_allclose(env_mod.r_progress(v, pose, goal), [1.5, -1.5, 3.0])
+    # heading progress: turning toward the goal heading at 2 rad/s near the goal → 2; away → -2;
+    # farther than 0.5 m → 0 (robot yaw 0.5 rad left of the goal's: turning right reduces it)
+    err = np.array([0.5, 0.5, 0.5, -0.5])
+    np.testing.assert_allclose(env_mod.r_heading_progress(np.array([-2.0, 2.0, -2.0, 9.0]), err,
+                                                          np.array([0.1, 0.1, 0.8, 0.1])), [2.0, -2.0, 0.0, 3.0])
     # joint limits: 0.1 rad beyond the upper soft limit on one joint
     lo, hi = np.full(12, -1.0), np.full(12, 1.0)
     q = np.zeros((1, 12))

@@ -41,6 +41,10 @@ class RewardWeights:
     with ``only_positive_rewards`` the policy stood still for 3 M samples (the gated goal terms
     6 s later are discounted by 0.99^300 ≈ 0.05); 5 gives ≈ 7 /s per m/s, the drive SmoothTurn
     gets from its sequential reward plus progress.
+    ``heading_progress`` (ours, baseline only): the rate at which the heading error shrinks within
+    0.5 m of the goal, the heading counterpart of ``progress``. With ABS's heading term alone
+    (ρ_1(Δψ), gated to the last 2 s; flat at large errors) the baseline stopped on the goal
+    position facing 135° away (median, 11 M samples), and its curriculum never left c = 0.
     Baseline terms follow ABS's legged_gym config (DESIGN.md): ``pos_soft``, ``pos_tight``,
     ``heading``, ``agility``, ``stall``, ``stand``. Regularization (both policies, ABS values):
     torques, joint vel/acc, action rate, base z velocity, roll/pitch rates, orientation, joint
@@ -49,6 +53,7 @@ class RewardWeights:
 
     seq: float = 0.0
     progress: float = 0.0
+    heading_progress: float = 0.0
     pos_soft: float = 0.0
     pos_tight: float = 0.0
     heading: float = 0.0
@@ -74,7 +79,8 @@ class RewardWeights:
 
     @classmethod
     def baseline(cls) -> "RewardWeights":
-        return cls(pos_soft=60.0, pos_tight=60.0, heading=30.0, agility=10.0, stall=-20.0, stand=-1.0, progress=5.0)
+        return cls(pos_soft=60.0, pos_tight=60.0, heading=30.0, agility=10.0, stall=-20.0, stand=-1.0, progress=5.0,
+                   heading_progress=5.0)
 
 
 @dataclass(frozen=True)
@@ -184,6 +190,13 @@ def r_progress(vel_w, pose_w, goal_w, v_cap=3.0):
     d = goal_w[:, :2] - pose_w[:, :2]
     u = d / np.maximum(np.linalg.norm(d, axis=1, keepdims=True), 1e-6)
     return np.clip(np.sum(vel_w[:, :2] * u, axis=1), -v_cap, v_cap)
+
+
+def r_heading_progress(yaw_rate, heading_err, d_xy, w_cap=3.0, radius=0.5):
+    """Rate at which ``|heading_err|`` (robot yaw − goal yaw, wrapped) shrinks [rad/s], clipped to
+    ±``w_cap``, within ``radius`` m of the goal; 0 farther away."""
+    rate = np.clip(-np.sign(heading_err) * yaw_rate, -w_cap, w_cap)
+    return np.where(d_xy < radius, rate, 0.0)
 
 
 def r_agility(v_b, heading_err, d_xy):
@@ -324,6 +337,8 @@ class NavEnv:
             terms["seq"] = sequential_reward(self.tracker.k, self.tracker.num_goals, e, s.sigma_g)
         if w.progress:
             terms["progress"] = np.where(self.tracker.done, 0.0, r_progress(st.base_lin_vel_w, pose, goal))
+        if w.heading_progress:
+            terms["heading_progress"] = r_heading_progress(st.yaw_rate, wrap_to_pi(pose[:, 2] - goal[:, 2]), d_xy)
         if w.pos_soft:
             terms["pos_soft"] = single_goal_tracking(d_xy, 2.0, t_left, 2.0)
         if w.pos_tight:
