@@ -328,7 +328,8 @@ class NavEnv:
         pose = st.pose_w
         goal = self.tracker.current_goal_w()
         d_xy = np.linalg.norm(goal[:, :2] - pose[:, :2], axis=1)
-        d_th = np.abs(wrap_to_pi(pose[:, 2] - goal[:, 2]))
+        heading_err = wrap_to_pi(pose[:, 2] - goal[:, 2])
+        d_th = np.abs(heading_err)
         t_left = (self.max_episode_length - self.episode_length_buf.numpy()) * self.dt
         terms = {}
         if w.seq:
@@ -338,7 +339,7 @@ class NavEnv:
         if w.progress:
             terms["progress"] = np.where(self.tracker.done, 0.0, r_progress(st.base_lin_vel_w, pose, goal))
         if w.heading_progress:
-            terms["heading_progress"] = r_heading_progress(st.yaw_rate, wrap_to_pi(pose[:, 2] - goal[:, 2]), d_xy)
+            terms["heading_progress"] = r_heading_progress(st.yaw_rate, heading_err, d_xy)
         if w.pos_soft:
             terms["pos_soft"] = single_goal_tracking(d_xy, 2.0, t_left, 2.0)
         if w.pos_tight:
