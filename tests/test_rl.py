@@ -100,6 +100,25 @@ def test_env_rewards_finite_and_falls_terminate():
     assert done_any and not env.state.fallen.all()
 
 
+def test_threshold_mix_draws_per_episode_thresholds():
+    from smoothturn.task import PAPER_THRESHOLDS, TRAIN_THRESHOLDS
+    cfg = EnvConfig.for_task("smoothturn", num_envs=64, threshold_mix=PAPER_THRESHOLDS[:2])
+    env = NavEnv(cfg)
+    th = env.tracker.thresholds
+    allowed = {TRAIN_THRESHOLDS.xy, PAPER_THRESHOLDS[0].xy, PAPER_THRESHOLDS[1].xy}
+    assert np.shape(th.xy) == (64,) and set(np.unique(th.xy)) == allowed  # all three drawn
+    # each env's thresholds are one setting's, not a mix of fields
+    for xy, yaw in zip(th.xy, th.yaw):
+        assert any(xy == t.xy and yaw == t.yaw for t in (TRAIN_THRESHOLDS, *PAPER_THRESHOLDS[:2]))
+    # the direct switch uses each env's own thresholds: 0.3 m from the goal, heading exact, moving
+    goal = env.tracker.current_goal_w()
+    pose = goal + np.array([0.3, 0.0, 0.0])
+    reached = env.tracker.update(pose, np.ones(64), np.zeros(64))
+    np.testing.assert_array_equal(reached, np.asarray(th.xy) > 0.3)
+    json.dumps(cfg.to_dict())  # config.json stays serializable
+    assert len(cfg.to_dict()["threshold_mix"]) == 2
+
+
 def test_train_resume_export_roundtrip(tmp_path):
     out = tmp_path / "run"
     s1 = train("smoothturn", out, num_envs=16, iterations=2, ppo=SMALL_PPO, nthread=1, print_fn=lambda s: None)

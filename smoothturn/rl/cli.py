@@ -16,6 +16,9 @@ def add_cli(sub) -> None:
     p.add_argument("--torch-threads", type=int, default=None)
     p.add_argument("--thresholds", default=None, metavar="XY,YAW_DEG,XY_STOP,YAW_STOP_DEG",
                    help="reach thresholds during training (default: the paper's 0.1 m, 5° for both)")
+    p.add_argument("--threshold-mix", default=None, metavar="SETTING[;SETTING...]",
+                   help="extra threshold settings ('XY,YAW_DEG,XY_STOP,YAW_STOP_DEG' separated by ';'); each "
+                        "episode draws its thresholds uniformly from --thresholds and these (default: none)")
     p.set_defaults(func=_cli)
 
 
@@ -31,6 +34,12 @@ def _cli(args) -> int:
             overrides["thresholds"] = Thresholds.parse(args.thresholds)
         except ValueError as exc:
             raise UserError(f"--thresholds: {exc}") from None
+    if args.threshold_mix:
+        from smoothturn.task import Thresholds
+        try:
+            overrides["threshold_mix"] = tuple(Thresholds.parse(t) for t in args.threshold_mix.split(";") if t.strip())
+        except ValueError as exc:
+            raise UserError(f"--threshold-mix: {exc}") from None
     try:
         summary = train(args.task, out, num_envs=args.num_envs, iterations=args.iterations, seed=args.seed,
                         resume=args.resume, save_every_s=args.save_every, nthread=args.threads,

@@ -93,6 +93,11 @@ class EnvConfig:
     n_lookahead: int = 2  #: n goals in the observation
     episode_length_s: float = 8.0
     thresholds: Thresholds = TRAIN_THRESHOLDS
+    #: Optional extra threshold settings: when non-empty, each episode draws its reach thresholds
+    #: uniformly from ``(thresholds,) + threshold_mix`` (ours, not the paper's: the paper trains at
+    #: ``thresholds`` alone and evaluates at relaxed settings, where the goal switches while the
+    #: robot is still 0.2-0.5 m away and turning; see docs/training.md).
+    threshold_mix: tuple = ()
     seq_reward: SeqRewardConfig = SeqRewardConfig()
     rewards: RewardWeights = field(default_factory=RewardWeights.smoothturn)
     sampler: SamplerConfig = SamplerConfig()
@@ -123,7 +128,10 @@ class EnvConfig:
 
     def to_dict(self) -> dict:
         d = asdict(self)
-        d["thresholds"] = {k: (v if math.isfinite(v) else "inf") for k, v in d["thresholds"].items()}
+        def enc(th):
+            return {k: (v if math.isfinite(v) else "inf") for k, v in th.items()}
+        d["thresholds"] = enc(d["thresholds"])
+        d["threshold_mix"] = [enc(asdict(t)) for t in self.threshold_mix]
         return d
 
 
@@ -216,6 +224,9 @@ def r_stand(q, d_xy, d_theta):
     return np.sum(np.abs(q - go2.DEFAULT_JOINT_POS), axis=1) * near
 
 
+_THRESHOLD_FIELDS = ("xy", "yaw", "xy_stop", "yaw_stop", "v_stop", "w_stop")
+
+
 class NavEnv:
     """rsl-rl ``VecEnv`` for SmoothTurn and the single-goal baseline (see module docstring)."""
 
@@ -228,6 +239,10 @@ class NavEnv:
         self.max_episode_length = int(round(cfg.episode_length_s / self.dt))
         self.rng = np.random.default_rng(cfg.seed)
         self.sim = Simulation(cfg.num_envs, cfg.sim, cfg.randomization, seed=cfg.seed)
+        self._threshold_choices = (cfg.thresholds,) + tuple(cfg.threshold_mix)
+        self._threshold_table = np.array([[getattr(t, f) for f in _THRESHOLD_FIELDS]
+                                          for t in self._threshold_choices])  # (choices, 6)
+        self._threshold_idx = np.zeros(cfg.num_envs, dtype=np.int64)
         self.tracker = GoalTracker(cfg.num_envs, cfg.num_goals, cfg.thresholds, cfg.n_lookahead)
         self.sampler = GoalSampler(cfg.sampler)
         self.curriculum = Curriculum(cfg.curriculum)
@@ -296,6 +311,10 @@ class NavEnv:
         st = self.sim.reset(ids, starts)
         goals = self.sampler.sample(self.rng, st.pose_w[ids], self.cfg.num_goals, self.curriculum.c)
         self.tracker.reset(ids, goals)
+        if len(self._threshold_choices) > 1:
+            self._threshold_idx[ids] = self.rng.integers(0, len(self._threshold_choices), ids.size)
+            cols = self._threshold_table[self._threshold_idx].T
+            self.tracker.thresholds = Thresholds(*cols)
         self.episode_length_buf[torch.from_numpy(ids)] = 0
         self.actions[ids] = 0.0
         self.last_actions[ids] = 0.0

@@ -102,6 +102,8 @@ def export_policy(out_dir: Path, runner, env_cfg: EnvConfig, extra: dict) -> Pat
         "episode_length_s": env_cfg.episode_length_s,
         "train_thresholds": {"xy": env_cfg.thresholds.xy, "yaw": env_cfg.thresholds.yaw,
                              "xy_stop": env_cfg.thresholds.xy_stop, "yaw_stop": env_cfg.thresholds.yaw_stop},
+        "train_threshold_mix": [{"xy": t.xy, "yaw": t.yaw, "xy_stop": t.xy_stop, "yaw_stop": t.yaw_stop}
+                                for t in env_cfg.threshold_mix],
         **extra,
     }
     (out_dir / "policy.json").write_text(json.dumps(meta, indent=2))
