@@ -44,11 +44,13 @@ class MPCControllerConfig:
     swing: SwingConfig = field(default_factory=SwingConfig)
     mpc_every: int = 6  #: act() calls per MPC solve (control_dt · mpc_every should equal mpc.dt)
     base_height: float = 0.30  #: reference base height [m]
-    #: planner limits. v_max 1.8 m/s, a 2.5 m/s², yaw 3 rad/s, 8 rad/s². Faster limits fell in the
+    #: planner limits. v_max 1.6 m/s, a 2.5 m/s², yaw 3 rad/s, 8 rad/s². Faster limits fell in the
     #: 32-episode eval: v 2.2 / a 3 / yaw 3, 12 fell on 8 of 32 60cw episodes (floor μ 0.60–0.83, at
     #: the corners, ~2 m/s: late touchdowns, fz saturating at fz_max); v 2.2 / a 2.5 / yaw 8 still
-    #: fell on 4 of 5 of those, the earlier 2.0 / 2.5 / 2.5 / 8 on 1 of 3; v 1.8 on none of 4.
-    v_max: float = 1.8  #: planner planar speed limit [m/s]
+    #: fell on 4 of 5 of those, the earlier 2.0 / 2.5 / 2.5 / 8 on 1 of 3; v 1.8 on none of 4, but
+    #: 1.8 fell on 1 of 32 150zigzag episodes (μ 0.63, sideways trot after the 150° corner) and
+    #: 1.6 on none of 4 × 32 (docs/benchmarks.md).
+    v_max: float = 1.6  #: planner planar speed limit [m/s]
     a_max: float = 2.5  #: planner planar acceleration limit [m/s²]
     yaw_rate_max: float = 3.0  #: planner yaw rate limit [rad/s]
     yaw_acc_max: float = 8.0  #: planner yaw acceleration limit [rad/s²]
