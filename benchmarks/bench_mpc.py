@@ -2,6 +2,7 @@
 
     /work/venv/bin/python benchmarks/bench_mpc.py            # speed, turn, timings (~1 min)
     /work/venv/bin/python benchmarks/bench_mpc.py --tracks 32  # + SR on the four paper tracks
+    /work/venv/bin/python benchmarks/bench_mpc.py --straight 4  # + a 20 m straight track through the eval
 
 Everything runs in one thread (the simulation with ``nthread=1``, proxsuite's OpenMP limited to one
 thread). Costs are CPU seconds of this process (``time.process_time``), so they stay meaningful on
@@ -12,6 +13,9 @@ a shared machine; wall-clock figures are printed beside them.
 * turn in place: yaw-rate reference ``--yaw-rate`` rad/s for 5 s; mean yaw rate of the last 3 s.
 * QP: proxsuite solve time (thread CPU time) of every MPC step in both runs: median and p99,
   plus the CasADi matrix evaluation time.
+* straight track (``--straight N``): the registered ``mpc`` (ruckig planner) on a one-goal 20 m
+  straight track through the evaluation runner (``run_cell``, 20 s limit, N episodes): the
+  longest stretch over which every 1-s window mean forward speed is >= 1.5 m/s.
 * cost per simulated second: controller + simulation CPU time / simulated time (real-time factor
   = its inverse).
 """
@@ -61,6 +65,7 @@ def main(argv=None) -> int:
     ap.add_argument("--speed", type=float, default=2.0, help="straight-trot reference speed [m/s]")
     ap.add_argument("--yaw-rate", type=float, default=2.5, help="turn-in-place reference [rad/s]")
     ap.add_argument("--tracks", type=int, default=0, help="episodes per paper track (0: skip)")
+    ap.add_argument("--straight", type=int, default=0, help="episodes on a 20 m straight track (0: skip)")
     ap.add_argument("--json", action="store_true", help="print one JSON line at the end")
     args = ap.parse_args(argv)
     out = {}
@@ -111,6 +116,29 @@ def main(argv=None) -> int:
             print(f"track {name} (0.2, 30°)(0.5, 60°), {args.tracks} episodes: SR {100 * r['success_rate']:.1f} %, "
                   f"FR {100 * r['fall_rate']:.1f} %, time {r['time_mean']} ± {r['time_std']} s, "
                   f"mean speed {r['mean_speed']} m/s")
+    if args.straight:
+        from smoothturn.eval.runner import run_cell
+        from smoothturn.task import Thresholds
+        from smoothturn.tracks import Track
+        track = Track("straight20", np.array([[20.0, 0.0, 0.0]]))
+        cell = run_cell("mpc", track, Thresholds(0.2, math.pi / 6, 0.5, math.pi / 3), args.straight, seed=0,
+                        time_limit=20.0)
+        stretches = []
+        for tr in cell.trajectories.values():
+            t, x = tr[:, 0], tr[:, 1]
+            dt = float(t[1] - t[0])
+            w = int(round(1.0 / dt))
+            win = np.convolve(np.gradient(x, t), np.ones(w) / w, mode="valid") >= 1.5
+            best = cur = 0
+            for ok in win:
+                cur = cur + 1 if ok else 0
+                best = max(best, cur)
+            stretches.append(best * dt + 1.0 if best else 0.0)
+        out["straight_eval"] = dict(episodes=args.straight, success_rate=cell.row["success_rate"],
+                                    fall_rate=cell.row["fall_rate"], min_stretch_s=min(stretches))
+        print(f"straight 20 m track via the eval runner, {args.straight} episodes: SR "
+              f"{100 * cell.row['success_rate']:.0f} %, FR {100 * cell.row['fall_rate']:.0f} %; 1-s mean forward "
+              f"speed >= 1.5 m/s for {min(stretches):.1f} s (shortest over episodes; bar: 10 s)")
     if args.json:
         print(json.dumps(out))
     return 0
