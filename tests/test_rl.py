@@ -105,11 +105,11 @@ def test_threshold_mix_draws_per_episode_thresholds():
     cfg = EnvConfig.for_task("smoothturn", num_envs=64, threshold_mix=PAPER_THRESHOLDS[:2])
     env = NavEnv(cfg)
     th = env.tracker.thresholds
-    allowed = {TRAIN_THRESHOLDS.xy, PAPER_THRESHOLDS[0].xy, PAPER_THRESHOLDS[1].xy}
-    assert np.shape(th.xy) == (64,) and set(np.unique(th.xy)) == allowed  # all three drawn
-    # each env's thresholds are one setting's, not a mix of fields
-    for xy, yaw in zip(th.xy, th.yaw):
-        assert any(xy == t.xy and yaw == t.yaw for t in (TRAIN_THRESHOLDS, *PAPER_THRESHOLDS[:2]))
+    settings = {(t.xy, t.yaw, t.xy_stop, t.yaw_stop) for t in (TRAIN_THRESHOLDS, *PAPER_THRESHOLDS[:2])}
+    assert len(settings) == 3 and np.shape(th.xy) == (64,)
+    # each env's thresholds are one whole setting (not a mix of fields), and all three are drawn
+    drawn = set(zip(th.xy, th.yaw, th.xy_stop, th.yaw_stop))
+    assert drawn == settings
     # the direct switch uses each env's own thresholds: 0.3 m from the goal, heading exact, moving
     goal = env.tracker.current_goal_w()
     pose = goal + np.array([0.3, 0.0, 0.0])
