@@ -27,15 +27,15 @@ def _cli(args) -> int:
     from smoothturn.rl.train import train
 
     out = args.out or f"runs/{args.task}"
+    from smoothturn.task import Thresholds
+
     overrides = {}
     if args.thresholds:
-        from smoothturn.task import Thresholds
         try:
             overrides["thresholds"] = Thresholds.parse(args.thresholds)
         except ValueError as exc:
             raise UserError(f"--thresholds: {exc}") from None
     if args.threshold_mix:
-        from smoothturn.task import Thresholds
         try:
             overrides["threshold_mix"] = tuple(Thresholds.parse(t) for t in args.threshold_mix.split(";") if t.strip())
         except ValueError as exc:

@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import math
 import time
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, astuple, dataclass, field
 
 import numpy as np
 import torch
@@ -224,9 +224,6 @@ def r_stand(q, d_xy, d_theta):
     return np.sum(np.abs(q - go2.DEFAULT_JOINT_POS), axis=1) * near
 
 
-_THRESHOLD_FIELDS = ("xy", "yaw", "xy_stop", "yaw_stop", "v_stop", "w_stop")
-
-
 class NavEnv:
     """rsl-rl ``VecEnv`` for SmoothTurn and the single-goal baseline (see module docstring)."""
 
@@ -240,8 +237,7 @@ class NavEnv:
         self.rng = np.random.default_rng(cfg.seed)
         self.sim = Simulation(cfg.num_envs, cfg.sim, cfg.randomization, seed=cfg.seed)
         self._threshold_choices = (cfg.thresholds,) + tuple(cfg.threshold_mix)
-        self._threshold_table = np.array([[getattr(t, f) for f in _THRESHOLD_FIELDS]
-                                          for t in self._threshold_choices])  # (choices, 6)
+        self._threshold_table = np.array([astuple(t) for t in self._threshold_choices])  # (choices, fields)
         self._threshold_idx = np.zeros(cfg.num_envs, dtype=np.int64)
         self.tracker = GoalTracker(cfg.num_envs, cfg.num_goals, cfg.thresholds, cfg.n_lookahead)
         self.sampler = GoalSampler(cfg.sampler)

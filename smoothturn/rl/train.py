@@ -81,6 +81,10 @@ def save_checkpoint(path: Path, runner, env: NavEnv, it: int, samples: int, wall
     os.replace(tmp, path)
 
 
+def _thresholds_meta(t) -> dict:
+    return {"xy": t.xy, "yaw": t.yaw, "xy_stop": t.xy_stop, "yaw_stop": t.yaw_stop}
+
+
 def export_policy(out_dir: Path, runner, env_cfg: EnvConfig, extra: dict) -> Path:
     """TorchScript policy ``policy.pt`` (obs → action, normalizer inside) and ``policy.json``."""
     policy = runner.alg.get_policy().as_jit().to("cpu").eval()
@@ -100,10 +104,8 @@ def export_policy(out_dir: Path, runner, env_cfg: EnvConfig, extra: dict) -> Pat
         "ang_vel_scale": obs_mod.ANG_VEL_SCALE, "joint_vel_scale": obs_mod.JOINT_VEL_SCALE,
         "action_clip": env_cfg.action_clip,
         "episode_length_s": env_cfg.episode_length_s,
-        "train_thresholds": {"xy": env_cfg.thresholds.xy, "yaw": env_cfg.thresholds.yaw,
-                             "xy_stop": env_cfg.thresholds.xy_stop, "yaw_stop": env_cfg.thresholds.yaw_stop},
-        "train_threshold_mix": [{"xy": t.xy, "yaw": t.yaw, "xy_stop": t.xy_stop, "yaw_stop": t.yaw_stop}
-                                for t in env_cfg.threshold_mix],
+        "train_thresholds": _thresholds_meta(env_cfg.thresholds),
+        "train_threshold_mix": [_thresholds_meta(t) for t in env_cfg.threshold_mix],
         **extra,
     }
     (out_dir / "policy.json").write_text(json.dumps(meta, indent=2))
