@@ -134,7 +134,7 @@ def test_train_resume_export_roundtrip(tmp_path):
     assert len(rows) == 1 + 3
     meta = json.loads((out / "policy.json").read_text())
     assert meta["obs_dim"] == 53 and meta["n_lookahead"] == 2 and meta["kp"] == 25.0
-    assert (out / "training_curve.png").exists()
+    assert (out / "training_curve.png").exists() and (out / "policy.onnx").exists()  # ONNX beside TorchScript
 
     # Export/load round trip: the controller's actions equal the checkpoint's actor (deterministic).
     from rsl_rl.runners import OnPolicyRunner

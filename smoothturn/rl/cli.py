@@ -1,4 +1,5 @@
-"""``smoothturn train``: argument parsing only; torch and rsl-rl load when the command runs."""
+"""``smoothturn train`` and ``smoothturn export``: argument parsing only; torch and rsl-rl load when
+the command runs."""
 from __future__ import annotations
 
 
@@ -20,6 +21,15 @@ def add_cli(sub) -> None:
                    help="extra threshold settings ('XY,YAW_DEG,XY_STOP,YAW_STOP_DEG' separated by ';'); each "
                         "episode draws its thresholds uniformly from --thresholds and these (default: none)")
     p.set_defaults(func=_cli)
+
+    e = sub.add_parser("export", help="write POLICY_DIR/policy.onnx from its policy.pt (ONNX export)",
+                       description="Export a policy directory's TorchScript policy (policy.pt + policy.json, as "
+                                   "`smoothturn train` writes them) to policy.onnx beside it: same input 'obs' "
+                                   "(B, obs_dim) and output 'actions' (B, 12), normalizer inside, policy.json in the "
+                                   "model's metadata. The ONNX actions are checked against TorchScript on random "
+                                   "observations before the file is written.")
+    e.add_argument("policy_dir", metavar="POLICY_DIR", help="e.g. runs/smoothturn or assets/policies/baseline")
+    e.set_defaults(func=_export_cli)
 
 
 def _cli(args) -> int:
@@ -48,5 +58,17 @@ def _cli(args) -> int:
     except FileNotFoundError as exc:
         raise UserError(str(exc)) from None
     print(f"done: {summary['iterations']} iterations, {summary['samples'] / 1e6:.2f} M samples, "
-          f"{summary['wall_time_s'] / 60:.1f} min; exported {out}/policy.pt")
+          f"{summary['wall_time_s'] / 60:.1f} min; exported {out}/policy.pt and policy.onnx")
+    return 0
+
+
+def _export_cli(args) -> int:
+    from smoothturn.cli import UserError
+    from smoothturn.rl.export import PolicyExportError, export_onnx
+
+    try:
+        path, err = export_onnx(args.policy_dir)
+    except PolicyExportError as exc:
+        raise UserError(str(exc)) from None
+    print(f"wrote {path} (max |ONNX - TorchScript| action difference {err:.1e} on random observations)")
     return 0

@@ -3,11 +3,12 @@
 The loop is rsl-rl's ``OnPolicyRunner`` algorithm stepped by hand so that it can print one
 progress line per iteration with a time breakdown, checkpoint on a wall-clock interval (with the
 curriculum state, so a resumed run continues where it stopped), and export the inference policy
-(TorchScript) with its metadata at the end.
+(TorchScript and ONNX) with its metadata at the end.
 
 Checkpoint layout in ``--out DIR``: ``checkpoint.pt`` (latest; written atomically), ``config.json``,
 ``progress.csv`` (one row per iteration), ``tb/`` (TensorBoard), and after the run ``policy.pt`` +
-``policy.json`` (the export) and ``training_curve.png``.
+``policy.json`` (the export), ``policy.onnx`` (the same network, :mod:`smoothturn.rl.export`) and
+``training_curve.png``.
 """
 from __future__ import annotations
 
@@ -25,6 +26,7 @@ import torch
 from smoothturn import go2
 from smoothturn.rl import obs as obs_mod
 from smoothturn.rl.env import EnvConfig, NavEnv
+from smoothturn.rl.export import export_onnx
 from smoothturn.sim import SimConfig
 
 OBS_VERSION = 1
@@ -86,7 +88,8 @@ def _thresholds_meta(t) -> dict:
 
 
 def export_policy(out_dir: Path, runner, env_cfg: EnvConfig, extra: dict) -> Path:
-    """TorchScript policy ``policy.pt`` (obs → action, normalizer inside) and ``policy.json``."""
+    """TorchScript policy ``policy.pt`` (obs → action, normalizer inside), ``policy.json``, and from
+    those ``policy.onnx`` (:func:`smoothturn.rl.export.export_onnx`, checked against the TorchScript)."""
     policy = runner.alg.get_policy().as_jit().to("cpu").eval()
     scripted = torch.jit.script(policy)
     scripted.save(str(out_dir / "policy.pt"))
@@ -109,6 +112,7 @@ def export_policy(out_dir: Path, runner, env_cfg: EnvConfig, extra: dict) -> Pat
         **extra,
     }
     (out_dir / "policy.json").write_text(json.dumps(meta, indent=2))
+    export_onnx(out_dir)
     return out_dir / "policy.pt"
 
 
