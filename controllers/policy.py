@@ -2,8 +2,10 @@
 
 A policy directory holds ``policy.pt`` (TorchScript: observation → action, normalizer inside) and
 ``policy.json`` (metadata written by ``smoothturn train``: observation layout, n, gains, action
-scale, default joint positions, training thresholds). The shipped ones live in
-``assets/policies/<name>/``; ``--controller smoothturn:path/to/dir`` loads another one.
+scale, default joint positions, training thresholds), and ``policy.onnx`` (the same network for
+ONNX runtimes; :mod:`smoothturn.rl.export`). The shipped ones live in ``assets/policies/<name>/``
+(package data: ``smoothturn/assets/policies/<name>/`` once installed); ``--controller
+smoothturn:path/to/dir`` loads another one.
 """
 from __future__ import annotations
 
@@ -18,6 +20,10 @@ from smoothturn.sim import MotorCommand, RobotState
 
 from .base import Commands, Controller, register
 
+#: The shipped policies. In a source tree or an editable install this is the repository's
+#: ``assets/policies`` (beside ``controllers/``); in a wheel or a non-editable install it is
+#: ``smoothturn/assets/policies`` (beside ``smoothturn/controllers/``), where pyproject.toml puts the
+#: same files as package data. One expression finds both.
 ASSETS = Path(__file__).resolve().parent.parent / "assets" / "policies"
 
 
