@@ -110,5 +110,7 @@ def _factory(name: str):
     return make
 
 
+# Always in the default comparison: a shipped policy that is missing or broken is an error there
+# (smoothturn.eval.default_controllers), never a comparison without it.
 for _name in ("smoothturn", "baseline"):
-    register(_name, _factory(_name), default=(ASSETS / _name / "policy.pt").exists())
+    register(_name, _factory(_name), default=True)

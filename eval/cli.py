@@ -31,11 +31,7 @@ def _cmd_eval(args) -> int:
     from .runner import default_controllers, evaluate
 
     def run():
-        controllers = args.controller
-        if not controllers:
-            controllers, note = default_controllers()
-            if note:
-                print(f"smoothturn eval: {note}")
+        controllers = args.controller or default_controllers()  # EvalError naming a default that cannot be built
         t0 = time.perf_counter()
         res = evaluate(controllers, args.track or None, args.threshold or None, episodes=args.episodes,
                        seed=args.seed, out_dir=args.out, jobs=args.jobs, time_limit=args.time_limit,

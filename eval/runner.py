@@ -62,13 +62,30 @@ def decimation_for(control_dt: float, sim_dt: float, name: str = "controller") -
     return dec
 
 
-def default_controllers() -> tuple[list[str], str | None]:
-    """The shipped comparison (``DEFAULT_EVAL_CONTROLLERS``) and a note when it falls back to ``stand``."""
+def default_controllers() -> list[str]:
+    """The shipped comparison, ``DEFAULT_EVAL_CONTROLLERS`` (in order), after building each once.
+
+    Raises EvalError naming every default controller that cannot be built and why (e.g. a shipped
+    policy missing from the install), rather than comparing fewer controllers; EvalError too when
+    none is registered.
+    """
     from smoothturn.controllers.base import _load_builtin_modules
     _load_builtin_modules()
-    if DEFAULT_EVAL_CONTROLLERS:
-        return list(DEFAULT_EVAL_CONTROLLERS), None
-    return ["stand"], "no shipped controllers registered for the default comparison; evaluating 'stand' only"
+    names = list(DEFAULT_EVAL_CONTROLLERS)
+    if not names:
+        raise EvalError("no controllers are registered for the default comparison; name them with --controller")
+    broken = []
+    for name in names:
+        try:
+            make(name)
+        except Exception as exc:  # noqa: BLE001 — any reason is reported, with the controller's name
+            why = (str(exc).strip().splitlines() or [""])[0]
+            broken.append(f"controller {name!r} cannot be built ({type(exc).__name__}: {why})")
+    if broken:
+        raise EvalError(f"the default comparison ({', '.join(names)}) cannot run: {'; '.join(broken)}. "
+                        f"Reinstall smoothturn (the shipped policies are package data), or choose controllers "
+                        f"with --controller")
+    return names
 
 
 # --------------------------------------------------------------------------- thresholds in files
@@ -472,7 +489,8 @@ def evaluate(controllers=None, tracks=None, thresholds=None, episodes: int | Non
 
     Args:
         controllers: specs (``"stand"``, ``"name:arg"``, ``"module:Class"``) or Controller instances;
-            ``None`` = the shipped comparison (``stand`` when none is registered).
+            ``None`` = the shipped comparison (:func:`default_controllers`; EvalError when one of it
+            cannot be built).
         tracks: names, track files or :class:`Track` objects; ``None`` = the four paper tracks.
         thresholds: :class:`Thresholds` or ``"XY,YAW_DEG,XY_STOP,YAW_STOP_DEG"`` strings; ``None`` = the paper's four.
         episodes: episodes per cell; episode ``i`` is randomized from ``(seed, i)`` alone. ``None`` =
@@ -489,9 +507,7 @@ def evaluate(controllers=None, tracks=None, thresholds=None, episodes: int | Non
         UnknownControllerError, TrackFileError, ValueError (bad thresholds), EvalError.
     """
     if controllers is None:
-        controllers, note = default_controllers()
-        if note:
-            print(f"smoothturn eval: {note}", file=sys.stderr)
+        controllers = default_controllers()
     elif isinstance(controllers, (str, Controller)):
         controllers = [controllers]
     controllers = list(controllers)

@@ -10,7 +10,7 @@ import pytest
 from smoothturn import cli
 from smoothturn.controllers import Controller, Stand
 from smoothturn.controllers import base as ctrl_base
-from smoothturn.eval import (EvalError, evaluate, lower_bound_length, lower_bound_time, point_mass_time, run_cell,
+from smoothturn.eval import (EvalError, default_controllers, evaluate, lower_bound_length, lower_bound_time, point_mass_time, run_cell,
                              summarize)
 from smoothturn.sim import MotorCommand, SimConfig
 from smoothturn.task import Thresholds
@@ -263,6 +263,40 @@ def test_cli_bad_track_and_threshold(tmp_path, capsys, eval_cli):
     assert "XY,YAW_DEG,XY_STOP,YAW_STOP_DEG" in capsys.readouterr().err
     assert eval_cli(["eval", "--controller", "stand", "--sim-dt", "0.003", "--out", str(tmp_path)]) == 2
     assert "not a multiple" in capsys.readouterr().err
+
+
+def test_default_comparison_with_a_missing_policy_fails_naming_it(tmp_path, capsys, monkeypatch, eval_cli):
+    """No silent fallback: `smoothturn eval` without --controller stops (exit 2) when a shipped policy is missing."""
+    from smoothturn.controllers import policy
+    assert {"smoothturn", "baseline"} <= set(default_controllers())  # the shipped ones are found (and build)
+    empty = tmp_path / "policies"
+    empty.mkdir()
+    (empty / "baseline").mkdir()
+    for f in ("policy.pt", "policy.json"):
+        (empty / "baseline" / f).write_bytes((policy.ASSETS / "baseline" / f).read_bytes())
+    monkeypatch.setattr(policy, "ASSETS", empty)  # as an install without the smoothturn policy would be
+    rc = eval_cli(["eval", "--out", str(tmp_path / "o"), "--episodes", "1", "--no-progress"])
+    err = capsys.readouterr().err
+    assert rc == 2 and "controller 'smoothturn' cannot be built" in err and "policy.pt" in err
+    assert "'baseline' cannot" not in err and "Traceback" not in err
+    assert not (tmp_path / "o").exists()  # nothing was evaluated
+    with pytest.raises(EvalError, match="'smoothturn' cannot be built"):
+        evaluate(None, ["60cw"], [TH], episodes=1, **FAST)
+
+
+def test_unbuildable_default_controller_is_reported(monkeypatch):
+    """Any default controller whose factory raises is named with the reason."""
+    from smoothturn.eval import runner
+
+    def broken(arg=None):
+        raise RuntimeError("no QP solver")
+    monkeypatch.setitem(ctrl_base.BUILTINS, "broken", broken)
+    monkeypatch.setattr(runner, "DEFAULT_EVAL_CONTROLLERS", ["stand", "broken"])
+    with pytest.raises(EvalError, match=r"controller 'broken' cannot be built \(RuntimeError: no QP solver\)"):
+        runner.default_controllers()
+    monkeypatch.setattr(runner, "DEFAULT_EVAL_CONTROLLERS", [])
+    with pytest.raises(EvalError, match="no controllers are registered"):
+        evaluate(None, ["60cw"], [TH], episodes=1, **FAST)
 
 
 @pytest.mark.slow

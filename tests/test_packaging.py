@@ -39,10 +39,12 @@ def test_wheel_contains_and_finds_the_shipped_policies(tmp_path):
     site = tmp_path / "site"
     zipfile.ZipFile(wheel).extractall(site)
     code = ("import smoothturn.controllers.policy as p; from smoothturn.controllers import make; "
-            "print(p.ASSETS); print([make(n).path.name for n in ('smoothturn', 'baseline')])")
+            "from smoothturn.eval import default_controllers; "
+            "print(p.ASSETS); print([make(n).path.name for n in ('smoothturn', 'baseline')]); "
+            "print(default_controllers()[:2])")
     env = {**os.environ, "PYTHONPATH": str(site)}
     out = subprocess.run([sys.executable, "-c", code], cwd=tmp_path, env=env, capture_output=True, text=True)
     assert out.returncode == 0, out.stderr
-    assets, loaded = out.stdout.strip().splitlines()
+    assets, loaded, defaults = out.stdout.strip().splitlines()
     assert Path(assets) == site / "smoothturn" / "assets" / "policies"
-    assert loaded == "['smoothturn', 'baseline']"
+    assert loaded == "['smoothturn', 'baseline']" and defaults == "['smoothturn', 'baseline']"
