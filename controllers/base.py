@@ -8,6 +8,7 @@ A controller turns a :class:`~smoothturn.sim.RobotState` and the task's :class:`
         control_dt = 0.02        # seconds between act() calls (a multiple of the sim dt)
         batched = True           # handles B envs per call; False → the evaluator uses B = 1
         n_lookahead = 2          # goals it wants in commands.lookahead_b
+        default_episodes = None  # episodes per cell when --episodes is not given (None: 256 batched, 16 not)
 
         def reset(self, env_ids, commands, state): ...   # new episodes in env_ids
         def act(self, state, commands) -> MotorCommand: ...
@@ -66,6 +67,8 @@ class Controller(ABC):
     control_dt: float = 0.02
     batched: bool = True
     n_lookahead: int = 1
+    #: episodes per cell in an evaluation without ``--episodes`` (None: 256 if batched, else 16)
+    default_episodes: int | None = None
 
     def reset(self, env_ids: np.ndarray, commands: Commands, state: RobotState) -> None:
         """Start new episodes in ``env_ids``; default: nothing to reset."""

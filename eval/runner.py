@@ -475,10 +475,19 @@ def _as_thresholds(thresholds) -> list[Thresholds]:
     return [t if isinstance(t, Thresholds) else Thresholds.parse(t) for t in thresholds]
 
 
-#: Episodes per cell when ``episodes`` is None: 256 for batched controllers (the paper used 512), fewer for
-#: one-env-at-a-time controllers (the MPC costs seconds of CPU per episode).
+#: Episodes per cell when ``episodes`` is None and the controller sets no ``default_episodes``: 256 for
+#: batched controllers (the paper used 512), fewer for one-env-at-a-time controllers.
 DEFAULT_EPISODES_BATCHED = 256
 DEFAULT_EPISODES_UNBATCHED = 16
+
+
+def default_episodes(ctrl: Controller) -> int:
+    """Episodes per cell for ``ctrl`` when none are asked for: its ``default_episodes`` if set, else
+    :data:`DEFAULT_EPISODES_BATCHED` / :data:`DEFAULT_EPISODES_UNBATCHED`."""
+    n = getattr(ctrl, "default_episodes", None)
+    if n is not None:
+        return int(n)
+    return DEFAULT_EPISODES_BATCHED if ctrl.batched else DEFAULT_EPISODES_UNBATCHED
 
 
 def evaluate(controllers=None, tracks=None, thresholds=None, episodes: int | None = None, seed: int = 0,
@@ -494,7 +503,7 @@ def evaluate(controllers=None, tracks=None, thresholds=None, episodes: int | Non
         tracks: names, track files or :class:`Track` objects; ``None`` = the four paper tracks.
         thresholds: :class:`Thresholds` or ``"XY,YAW_DEG,XY_STOP,YAW_STOP_DEG"`` strings; ``None`` = the paper's four.
         episodes: episodes per cell; episode ``i`` is randomized from ``(seed, i)`` alone. ``None`` =
-            256 for batched controllers, 16 for unbatched ones (``DEFAULT_EPISODES_*``).
+            each controller's :func:`default_episodes` (256 for the policies, 64 for the MPCs).
         out_dir: where results, per-episode records and plots go (``None`` = keep in memory). Finished
             cells found there with the same settings are reused, not rerun.
         jobs: cores (physics threads for batched controllers, worker processes for unbatched ones);
@@ -528,8 +537,7 @@ def evaluate(controllers=None, tracks=None, thresholds=None, episodes: int | Non
         ctrl = make(c) if isinstance(c, str) else c
         decimation_for(ctrl.control_dt, sim_config.dt, _controller_key(c))
         probes[_controller_key(c)] = ctrl
-    n_episodes = {k: int(episodes) if episodes is not None else
-                  (DEFAULT_EPISODES_BATCHED if p.batched else DEFAULT_EPISODES_UNBATCHED) for k, p in probes.items()}
+    n_episodes = {k: int(episodes) if episodes is not None else default_episodes(p) for k, p in probes.items()}
     config = {
         "controllers": [_controller_key(c) for c in controllers],
         "tracks": [t.to_json_dict() for t in track_list],
@@ -547,7 +555,8 @@ def evaluate(controllers=None, tracks=None, thresholds=None, episodes: int | Non
     results = Results(config, [], out)
     plan = [(th, c, t) for th in th_list for c in controllers for t in track_list]
     from .report import write_plots, write_reports
-    bar = _progress(sum(n_episodes[_controller_key(c)] for _, c, _ in plan), progress)
+    bar = _CostProgress([(_controller_key(c), n_episodes[_controller_key(c)]) for _, c, _ in plan],
+                        {k: _prior_seconds_per_episode(p, time_limit) for k, p in probes.items()}, progress)
     pool = None
     try:
         for th, c, t in plan:
@@ -555,19 +564,21 @@ def evaluate(controllers=None, tracks=None, thresholds=None, episodes: int | Non
             key = cell_key(c, t, th, episodes, seed, time_limit, sim_config, rand)
             cell_dir = out / "cells" / _cell_dirname(key) if out is not None else None
             cell = _load_cell(cell_dir, key) if cell_dir is not None else None
+            ck = _controller_key(c)
             if cell is None:
-                bar.set_description(f"{_controller_key(c)} {t.name} {thresholds_slug(th)}")
+                bar.set_description(f"{ck} {t.name} {thresholds_slug(th)}")
                 ctrl_spec = c
                 use_pool = isinstance(c, str) and not probes[c].batched and jobs > 1 and episodes > 1
                 if use_pool and pool is None:
                     pool = mp.get_context("spawn").Pool(min(jobs, episodes))
                 cell = run_cell(ctrl_spec, t, th, episodes, seed, time_limit, sim_config, rand, jobs,
-                                pool if use_pool else None, on_episodes=bar.update)
+                                pool if use_pool else None, on_episodes=lambda n, ck=ck: bar.episodes(ck, n))
+                bar.cell_done(ck, episodes, cell.row["wall_s"])
                 cell.row["cell"] = cell_dir.name if cell_dir is not None else None
                 if cell_dir is not None:
                     _save_cell(cell_dir, key, cell)
             else:
-                bar.update(episodes)
+                bar.cell_done(ck, episodes, None)
             results.cells.append(cell)
             if out is not None:
                 write_reports(results, out)
@@ -584,6 +595,75 @@ def evaluate(controllers=None, tracks=None, thresholds=None, episodes: int | Non
     return results
 
 
-def _progress(total: int, enabled: bool):
-    from tqdm.auto import tqdm
-    return tqdm(total=total, unit="ep", disable=not enabled, dynamic_ncols=True)
+def _prior_seconds_per_episode(ctrl: Controller, time_limit: float) -> float:
+    """A first guess of a controller's wall seconds per episode, before one of its cells has run.
+
+    Proportional to its control steps per episode; one-env-at-a-time controllers are not amortized
+    over a batch. Replaced by the measured rate after the controller's first cell.
+    """
+    steps = time_limit / max(float(ctrl.control_dt), 1e-6)
+    return steps * (2e-5 if ctrl.batched else 2e-3)
+
+
+class _CostProgress:
+    """Progress bar over all cells whose time estimate weights each episode by its controller's cost.
+
+    The bar counts estimated wall seconds of work: a cell of E episodes of controller c weighs
+    ``E × rate[c]``, with ``rate[c]`` c's mean measured seconds per episode over its finished cells
+    (before the first, :func:`_prior_seconds_per_episode`). So an MPC episode, several times a
+    policy episode's cost, moves the bar by that much more, and the remaining time shown is the
+    sum over the remaining cells of their controllers' costs. The postfix counts episodes.
+    """
+
+    def __init__(self, cells: list[tuple[str, int]], priors: dict[str, float], enabled: bool):
+        from tqdm.auto import tqdm
+
+        self.cells = list(cells)  # (controller key, episodes) in run order
+        self.rate = dict(priors)
+        self._wall: dict[str, float] = {}  # measured wall seconds and episodes per controller
+        self._eps: dict[str, int] = {}
+        self.next_cell = 0
+        self.done_work = 0.0  # estimated seconds of the finished cells, at the rates then known
+        self.cell_work = 0.0  # bar advance inside the running cell
+        self.episodes_done = 0
+        self.episodes_total = sum(e for _, e in self.cells)
+        self.bar = tqdm(total=self._total(), unit="s", disable=not enabled, dynamic_ncols=True,
+                        bar_format="{desc}: {percentage:3.0f}%|{bar}| [{elapsed}<{remaining}{postfix}]")
+        self._postfix()
+
+    def _total(self) -> float:
+        rest = sum(e * self.rate[k] for k, e in self.cells[self.next_cell:])
+        return max(self.done_work + rest, 1e-9)
+
+    def _postfix(self) -> None:
+        self.bar.set_postfix_str(f"{self.episodes_done}/{self.episodes_total} ep", refresh=False)
+
+    def set_description(self, text: str) -> None:
+        self.bar.set_description(text, refresh=False)
+
+    def episodes(self, key: str, n: int) -> None:
+        """``n`` episodes of the running cell (controller ``key``) finished."""
+        step = n * self.rate[key]
+        self.cell_work += step
+        self.episodes_done += n
+        self.bar.update(step)
+        self._postfix()
+
+    def cell_done(self, key: str, episodes: int, wall_s: float | None) -> None:
+        """The next cell in order finished (``wall_s`` its wall time; None when reused from disk)."""
+        if wall_s is not None and episodes > 0:  # the mean over this controller's cells so far
+            self._wall[key] = self._wall.get(key, 0.0) + float(wall_s)
+            self._eps[key] = self._eps.get(key, 0) + episodes
+            self.rate[key] = max(self._wall[key], 1e-6) / self._eps[key]
+        if wall_s is None:
+            self.episodes_done += episodes
+        self.done_work += episodes * self.rate[key]
+        self.next_cell += 1
+        self.cell_work = 0.0
+        self.bar.total = self._total()
+        self.bar.n = self.done_work
+        self._postfix()
+        self.bar.refresh()
+
+    def close(self) -> None:
+        self.bar.close()

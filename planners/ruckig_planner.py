@@ -184,6 +184,7 @@ class ChainTrajectory:
         self.t_start = float(t_start)
         #: (N, 2) planar velocity (m/s, world) at which each goal of the chain is passed.
         self.pass_velocities_w = pass_velocities_w
+        self._rots = np.stack([s.rot for s in segments])  # (N, 2, 2)
         #: (N,) absolute time at which each goal is passed, s.
         self.segment_end_times = np.array(
             [self.t_start + s.t0 + s.duration for s in segments], dtype=float
@@ -225,12 +226,27 @@ class ChainTrajectory:
         return Reference(*self._eval(t))
 
     def sample(self, times) -> Reference:
-        """Reference at absolute times ``times`` (T,) s: arrays of shape (T, 3)."""
+        """Reference at absolute times ``times`` (T,) s: arrays of shape (T, 3).
+
+        The same values as :meth:`at_time` at each time, with one ruckig call per time and the
+        frame rotations done for all times at once (the MPC samples 21 times per solve and env).
+        """
         times = np.asarray(times, dtype=float).reshape(-1)
-        pos, vel, acc = np.empty((3, times.size, 3))
-        for n, t in enumerate(times):
-            pos[n], vel[n], acc[n] = self._eval(t)
-        return Reference(pos, vel, acc)
+        tau = times - self.t_start
+        idx = np.minimum(np.searchsorted(self.segment_end_times - self.t_start, tau, side="left"),
+                         len(self._segments) - 1)
+        raw = np.empty((times.size, 3, 3))  # (time, pos/vel/acc, dof) in segment frames
+        after = np.zeros(times.size, dtype=bool)
+        segs = self._segments
+        for n, (i, tt) in enumerate(zip(idx.tolist(), tau.tolist())):
+            seg = segs[i]
+            raw[n] = seg.traj.at_time(min(max(tt - seg.t0, 0.0), seg.duration))
+            after[n] = tt > seg.t0 + seg.duration  # after the end: hold the final pose at rest
+        rot = self._rots[idx]  # (T, 2, 2)
+        out = raw.copy()
+        out[:, :, :2] = (rot[:, None] @ raw[:, :, :2, None])[..., 0]
+        out[after, 1:] = 0.0
+        return Reference(out[:, 0], out[:, 1], out[:, 2])
 
 
 def _check_state(state_w) -> np.ndarray:

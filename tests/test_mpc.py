@@ -1,4 +1,7 @@
-"""Convex MPC: QP physics, constraints, Jᵀ mapping, fallback, and short simulations."""
+"""Convex MPC: QP physics and constraints, batched kinematics and condensing against Pinocchio and
+CasADi, batched against single-env commands, per-env failure isolation, short simulations."""
+from dataclasses import replace
+
 import numpy as np
 import pinocchio as pin
 import pytest
@@ -6,22 +9,22 @@ import pytest
 from smoothturn import go2
 from smoothturn.controllers import make
 from smoothturn.controllers.base import Commands
-from smoothturn.controllers.mpc import MPCController, MPCControllerConfig
+from smoothturn.controllers.mpc import (BatchedConvexMPC, LegKinematics, MPCController, MPCControllerConfig,
+                                        UnbatchedMPCController, condense_batch)
 from smoothturn.controllers.mpc.reference import TwistReference
 from smoothturn.controllers.mpc.srb import GRAVITY
-from smoothturn.sim import Simulation, SimConfig
+from smoothturn.sim import Randomization, SimConfig, Simulation
 
 
 @pytest.fixture(scope="module")
-def ctrl():
-    return MPCController()
+def ref_ctrl():
+    return UnbatchedMPCController()
 
 
 FEET = np.array([[0.17, 0.16, 0.02], [0.17, -0.16, 0.02], [-0.21, 0.16, 0.02], [-0.21, -0.16, 0.02]])
 
 
-def _problem(mpc, com=(0.0, 0.0, 0.3), x0_extra=None, v_ref=(0.0, 0.0)):
-    N = mpc.cfg.horizon
+def _problem(N, com=(0.0, 0.0, 0.3), x0_extra=None, v_ref=(0.0, 0.0)):
     com = np.asarray(com)
     r = np.tile((FEET - com).reshape(12, 1), (1, N))
     x0 = np.zeros(13)
@@ -36,114 +39,265 @@ def _problem(mpc, com=(0.0, 0.0, 0.3), x0_extra=None, v_ref=(0.0, 0.0)):
     return x0, xref, r, np.zeros(N)
 
 
-def test_standing_qp_balances_gravity(ctrl):
-    mpc = ctrl.mpc
-    mpc.reset()
-    x0, xref, r, yaw = _problem(mpc)
-    forces, ok = mpc.solve(x0, xref, r, yaw, np.ones((mpc.cfg.horizon, 4), bool))
-    assert ok
-    f = forces[0]
-    np.testing.assert_allclose(f.sum(0), [0.0, 0.0, mpc.mass * GRAVITY], atol=0.5)
-    torque = sum(np.cross(FEET[i] - x0[3:6], f[i]) for i in range(4))
-    np.testing.assert_allclose(torque, 0.0, atol=0.05)
-
-
-def test_friction_cone_and_swing_legs_hold(ctrl):
-    mpc = ctrl.mpc
-    rng = np.random.default_rng(0)
-    mu, N = mpc.cfg.mu, mpc.cfg.horizon
-    for trial in range(20):
-        mpc.reset()
+def _random_problems(rng, B, N):
+    probs = []
+    for _ in range(B):
         extra = rng.normal(0, [0.2, 0.2, 0.3, 0.05, 0.05, 0.03, 1, 1, 2, 1, 1, 0.3])
-        x0, xref, r, yaw = _problem(mpc, x0_extra=extra, v_ref=rng.uniform(-3, 3, 2))
+        x0, xref, r, yaw = _problem(N, x0_extra=extra, v_ref=rng.uniform(-3, 3, 2))
+        r = r + rng.normal(0, 0.03, r.shape)
+        yaw = rng.uniform(-np.pi, np.pi) + np.cumsum(rng.normal(0, 0.1, N))
+        xref[2] = yaw
         contacts = rng.random((N, 4)) < 0.6
         contacts[:, 0] |= ~contacts.any(1)  # at least one foot down
-        forces, ok = mpc.solve(x0, xref, r, yaw, contacts)
-        assert ok, mpc.last_status  # the QP is always feasible (f = 0): no fallback
-        assert mpc.qp.model.dim == 3 * contacts.sum()  # only stance forces are variables
-        assert np.isfinite(forces).all()
-        fz = forces[..., 2]
-        tol = 1e-2
-        assert (np.abs(forces[..., 0]) <= mu * fz + tol).all()
-        assert (np.abs(forces[..., 1]) <= mu * fz + tol).all()
-        assert (fz >= mpc.cfg.fz_min * contacts - tol).all() and (fz <= mpc.cfg.fz_max + tol).all()
-        np.testing.assert_allclose(forces[~contacts], 0.0, atol=tol)
+        probs.append((x0, xref, r, yaw, contacts))
+    return [np.array(a) for a in zip(*probs)]
 
 
-def test_qp_failure_falls_back_and_is_counted(ctrl):
-    mpc = ctrl.mpc
-    mpc.reset()
-    x0, xref, r, yaw = _problem(mpc)
-    contacts = np.ones((mpc.cfg.horizon, 4), bool)
-    mpc.solve(x0, xref, r, yaw, contacts)
-    fails = mpc.fail_count
-    x0[0] = np.nan  # non-finite state → non-finite QP data
-    forces, ok = mpc.solve(x0, xref, r, yaw, contacts)
-    assert not ok and mpc.fail_count == fails + 1
-    assert np.isfinite(forces).all() and forces[0, :, 2].sum() > 0.5 * mpc.mass * GRAVITY
+def test_standing_qp_balances_gravity(ref_ctrl):
+    for mpc in (ref_ctrl.mpc, BatchedConvexMPC(ref_ctrl.mass, ref_ctrl.inertia_b, ref_ctrl.cfg.mpc)):
+        mpc.reset()
+        x0, xref, r, yaw = _problem(mpc.cfg.horizon)
+        contacts = np.ones((mpc.cfg.horizon, 4), bool)
+        if isinstance(mpc, BatchedConvexMPC):
+            forces, ok = mpc.solve(x0[None], xref[None], r[None], yaw[None], contacts[None])
+            forces, ok = forces[0], ok[0]
+        else:
+            forces, ok = mpc.solve(x0, xref, r, yaw, contacts)
+        assert ok
+        f = forces[0]
+        np.testing.assert_allclose(f.sum(0), [0.0, 0.0, mpc.mass * GRAVITY], atol=0.5)
+        torque = sum(np.cross(FEET[i] - x0[3:6], f[i]) for i in range(4))
+        np.testing.assert_allclose(torque, 0.0, atol=0.05)
+
+
+def test_friction_cone_and_swing_legs_hold(ref_ctrl):
+    mpc = ref_ctrl.mpc
+    bmpc = BatchedConvexMPC(ref_ctrl.mass, ref_ctrl.inertia_b, ref_ctrl.cfg.mpc)
+    rng = np.random.default_rng(0)
+    mu, N = mpc.cfg.mu, mpc.cfg.horizon
+    x0, xref, r, yaw, contacts = _random_problems(rng, 20, N)
+    bmpc.resize(20)
+    bforces, bok = bmpc.solve(x0, xref, r, yaw, contacts)
+    assert bok.all(), bmpc.last_status  # the QP is always feasible (f = 0): no fallback
+    for b in range(20):
+        mpc.reset()
+        forces, ok = mpc.solve(x0[b], xref[b], r[b], yaw[b], contacts[b])
+        assert ok, mpc.last_status
+        assert mpc.qp.model.dim == 3 * contacts[b].sum()  # only stance forces are variables
+        for F in (forces, bforces[b]):
+            assert np.isfinite(F).all()
+            fz = F[..., 2]
+            tol = 1e-2
+            assert (np.abs(F[..., 0]) <= mu * fz + tol).all()
+            assert (np.abs(F[..., 1]) <= mu * fz + tol).all()
+            assert (fz >= mpc.cfg.fz_min * contacts[b] - tol).all() and (fz <= mpc.cfg.fz_max + tol).all()
+            np.testing.assert_allclose(F[~contacts[b]], 0.0, atol=tol)
+
+
+def test_batched_condensing_equals_casadi(ref_ctrl):
+    """The structured numpy condensing gives CasADi's dense Suᵀ Q Su (H, g) for every env."""
+    mpc = ref_ctrl.mpc
+    rng = np.random.default_rng(3)
+    x0, xref, r, yaw, _ = _random_problems(rng, 5, mpc.cfg.horizon)
+    H, g = condense_batch(mpc.mass, mpc.inertia_b, mpc.cfg, x0, xref, r, yaw, mpc.q, mpc.cfg.alpha)
+    for b in range(5):
+        Hc, gc = mpc.matrices(x0[b], xref[b], r[b], yaw[b])
+        np.testing.assert_allclose(H[b], Hc, rtol=1e-10, atol=1e-12 * np.abs(Hc).max())
+        np.testing.assert_allclose(g[b], gc, rtol=1e-10, atol=1e-12 * np.abs(gc).max())
+
+
+def test_batched_qp_matches_single_qp_and_is_independent_per_env(ref_ctrl):
+    """Same QPs solved in one batch, one by one, and by the box-constrained one-env solver agree to
+    solver tolerance; a non-finite env falls back alone."""
+    cfg = replace(ref_ctrl.cfg.mpc, eps_abs=1e-8)
+    rng = np.random.default_rng(4)
+    B = 6
+    x0, xref, r, yaw, contacts = _random_problems(rng, B, cfg.horizon)
+    batch = BatchedConvexMPC(ref_ctrl.mass, ref_ctrl.inertia_b, cfg)
+    batch.resize(B)
+    F, ok = batch.solve(x0, xref, r, yaw, contacts)
+    assert ok.all()
+    single = BatchedConvexMPC(ref_ctrl.mass, ref_ctrl.inertia_b, cfg)
+    one = type(ref_ctrl.mpc)(ref_ctrl.mass, ref_ctrl.inertia_b, cfg)
+    for b in range(B):
+        f1, ok1 = single.solve(x0[b:b + 1], xref[b:b + 1], r[b:b + 1], yaw[b:b + 1], contacts[b:b + 1])
+        single.reset()
+        np.testing.assert_allclose(F[b], f1[0], atol=1e-9)
+        f2, ok2 = one.solve(x0[b], xref[b], r[b], yaw[b], contacts[b])
+        one.reset()
+        assert ok2
+        np.testing.assert_allclose(F[b, 0], f2[0], atol=0.05)  # forces applied now [N]
+    # env 2 gets non-finite data: it alone falls back, the others keep their solutions
+    x0_bad = x0.copy()
+    x0_bad[2, 0] = np.nan
+    batch.reset()
+    F2, ok2 = batch.solve(x0_bad, xref, r, yaw, contacts)
+    assert not ok2[2] and ok2[np.arange(B) != 2].all()
+    assert batch.fail_count[2] == 1 and batch.fail_count.sum() == 1 and batch.fallback_static_count[2] == 1
+    np.testing.assert_allclose(np.delete(F2, 2, 0), np.delete(F, 2, 0), atol=1e-9)
+    assert np.isfinite(F2[2]).all() and F2[2, 0, :, 2].sum() > 0.5 * batch.mass * GRAVITY
+
+
+def test_batched_kinematics_match_pinocchio():
+    model = go2.build_pinocchio_model()
+    data = model.createData()
+    kin = LegKinematics(model)
+    rng = np.random.default_rng(2)
+    B = 4
+    pos = rng.normal(size=(B, 3))
+    quat = rng.normal(size=(B, 4))
+    quat /= np.linalg.norm(quat, axis=1, keepdims=True)
+    v_b, w_b = rng.normal(size=(B, 3)), rng.normal(size=(B, 3))
+    qj = go2.DEFAULT_JOINT_POS + rng.normal(0, 0.4, (B, 12))
+    dqj = rng.normal(0, 3, (B, 12))
+    out = kin.compute(pos, quat, v_b, w_b, qj, dqj)
+    for b in range(B):
+        q = np.concatenate([pos[b], quat[b][[1, 2, 3, 0]], qj[b]])
+        v = np.concatenate([v_b[b], w_b[b], dqj[b]])
+        pin.forwardKinematics(model, data, q, v)
+        pin.computeJointJacobians(model, data, q)
+        pin.updateFramePlacements(model, data)
+        np.testing.assert_allclose(out.com_w[b], pin.centerOfMass(model, data, q, v), atol=1e-12)
+        np.testing.assert_allclose(out.nle[b], pin.nonLinearEffects(model, data, q, v)[6:], atol=1e-10)
+        np.testing.assert_allclose(out.R[b], data.oMi[1].rotation, atol=1e-12)
+        for i, name in enumerate(go2.FOOT_NAMES):
+            fid = model.getFrameId(name)
+            J = pin.getFrameJacobian(model, data, fid, pin.LOCAL_WORLD_ALIGNED)[:3]
+            np.testing.assert_allclose(out.feet_w[b, i], data.oMf[fid].translation, atol=1e-12)
+            np.testing.assert_allclose(out.jac_w[b, i], J[:, 6 + 3 * i:9 + 3 * i], atol=1e-12)
+            np.testing.assert_allclose(out.foot_vel_w[b, i], J @ v, atol=1e-10)
+            np.testing.assert_allclose(out.foot_vel_base_w[b, i], J[:, :6] @ v[:6], atol=1e-10)
 
 
 def test_stance_torque_is_jacobian_transpose_of_force():
-    """τ = −J_legᵀ f: the virtual work τ·δq equals −f·δp_foot with δp from finite differences."""
+    """The MPC's stance torque τ = −J_legᵀ f does virtual work −f·δp_foot (δp by finite differences)."""
+    ctrl = MPCController()
+    st = Simulation(1, SimConfig(dt=0.005, decimation=1, nthread=1), seed=0).reset()
+    rng = np.random.default_rng(1)
+    st.joint_pos[0] += rng.normal(0, 0.1, 12)
+    ctrl.reset(np.array([0]), _commands((0.0, 0.0, 0.0)), st)
+    cmd = ctrl.act(st, _commands((0.0, 0.0, 0.0)))
+    assert ctrl.counters["mpc_solves"][0] == 1 and ctrl.gait.stance()[0].all()
+    f = ctrl.forces[0, 0]  # (4, 3) the forces the stance legs apply now
     model = go2.build_pinocchio_model()
     data = model.createData()
-    q = go2.mj_to_pin_q(go2.standing_qpos())
-    rng = np.random.default_rng(1)
-    q[7:] += rng.normal(0, 0.1, 12)
-    fid = model.getFrameId("RL_foot")
-    pin.computeJointJacobians(model, data, q)
-    pin.framesForwardKinematics(model, data, q)
-    J = pin.getFrameJacobian(model, data, fid, pin.LOCAL_WORLD_ALIGNED)[:3, 12:15]
-    p0 = data.oMf[fid].translation.copy()
-    f = np.array([10.0, -5.0, 60.0])
-    tau = -J.T @ f
+    q = np.concatenate([st.base_pos_w[0], st.base_quat_w[0][[1, 2, 3, 0]], st.joint_pos[0]])
     eps = 1e-6
-    for j in range(3):
-        dq = np.zeros(model.nv)
-        dq[12 + j] = eps
-        pin.framesForwardKinematics(model, data, pin.integrate(model, q, dq))
-        dp = (data.oMf[fid].translation - p0) / eps
-        assert tau[j] == pytest.approx(-f @ dp, rel=1e-4, abs=1e-6)
+    for i, name in enumerate(go2.FOOT_NAMES):
+        fid = model.getFrameId(name)
+        pin.framesForwardKinematics(model, data, q)
+        p0 = data.oMf[fid].translation.copy()
+        for j in range(3):
+            dq = np.zeros(model.nv)
+            dq[6 + 3 * i + j] = eps
+            pin.framesForwardKinematics(model, data, pin.integrate(model, q, dq))
+            dp = (data.oMf[fid].translation - p0) / eps
+            assert cmd.tau[0, 3 * i + j] == pytest.approx(-f[i] @ dp, rel=1e-4, abs=1e-5)
 
 
-def _commands(goal):
-    g = np.asarray(goal, dtype=float)[None, None]
-    return Commands(np.zeros((1, 1, 3)), g, np.array([1]), np.array([0]), np.array([10.0]), np.array([10.0]))
+def _commands(goal, B=1):
+    g = np.tile(np.asarray(goal, dtype=float)[None, None], (B, 1, 1))
+    return Commands(np.zeros((B, 1, 3)), g, np.ones(B, int), np.zeros(B, int), np.full(B, 10.0), np.full(B, 10.0))
 
 
-def _simulate(ctrl, seconds, planner=None, goal=(0.0, 0.0, 0.0)):
-    sim = Simulation(1, SimConfig(dt=0.005, decimation=1, nthread=1), seed=0)
+def _simulate(ctrl, seconds, planner=None, goal=(0.0, 0.0, 0.0), B=1):
+    sim = Simulation(B, SimConfig(dt=0.005, decimation=1, nthread=1), Randomization.evaluation(), seed=0)
     st = sim.reset()
-    cm = _commands(goal)
-    ctrl.reset(np.array([0]), cm, st)
+    cm = _commands(goal, B)
+    ctrl.reset(np.arange(B), cm, st)
     if planner is not None:
         ctrl.set_planner(planner)
-    heights = []
+    heights, cmds = [], []
     for _ in range(int(round(seconds / ctrl.control_dt))):
-        st = sim.step(ctrl.act(st, cm))
-        heights.append(st.base_pos_w[0, 2])
-        assert not st.fallen[0]
-    return st, np.array(heights)
+        cmd = ctrl.act(st, cm)
+        cmds.append(cmd)
+        st = sim.step(cmd)
+        heights.append(st.base_pos_w[:, 2].copy())
+        assert not st.fallen.any()
+    return st, np.array(heights), cmds
 
 
-def test_standing_robot_holds_height():
+def test_standing_robot_holds_height_with_mpc_forces():
+    """A working MPC (not its PD-stand fallback: kp = 0, QPs solved, no errors) holds the height."""
     ctrl = MPCController()
-    st, h = _simulate(ctrl, 2.0)
-    assert abs(h[-100:].mean() - ctrl.cfg.base_height) < 0.02
-    assert np.ptp(h[-100:]) < 0.01
+    st, h, cmds = _simulate(ctrl, 2.0)
+    assert abs(h[-100:, 0].mean() - ctrl.cfg.base_height) < 0.02
+    assert np.ptp(h[-100:, 0]) < 0.01
     assert st.foot_contact[0].all()
-    assert ctrl.episode_events(0)["qp_failures"] == 0
+    ev = ctrl.episode_events(0)
+    assert ev["qp_failures"] == 0 and ev["controller_errors"] == 0 and ev["mpc_solves"] >= 60
+    assert all(np.all(c.kp == 0.0) for c in cmds)  # torque control throughout, never the stand fallback
 
 
-def test_short_trot_stays_up_and_moves():
+def test_batched_trots_and_turns():
+    """Two envs in one batch: both trot forward at 0.8 m/s and turn at 1 rad/s without falling."""
     ctrl = MPCController(MPCControllerConfig(always_trot=True))
-    st, h = _simulate(ctrl, 2.5, planner=TwistReference(0.8, 0.0, 0.0, ramp=0.5))
+    st, h, _ = _simulate(ctrl, 2.5, planner=TwistReference(0.8, 0.0, 1.0, ramp=0.5), B=2)
     assert h.min() > 0.22
-    assert st.base_pos_w[0, 0] > 1.0
-    assert st.base_lin_vel_b[0, 0] > 0.5
+    assert (np.linalg.norm(st.base_pos_w[:, :2], axis=1) > 0.8).all()
+    assert (st.base_lin_vel_b[:, 0] > 0.4).all()
+    assert (st.yaw_rate > 0.5).all() and (np.unwrap(st.yaw) > 1.0).all()
+
+
+def test_batched_commands_equal_single_env_and_unbatched_reference():
+    """Driving the same states: a 3-env batch, three 1-env batched controllers and the Pinocchio +
+    CasADi one-env reference give the same motor commands (to QP solver tolerance)."""
+    tight = MPCControllerConfig(mpc=replace(MPCControllerConfig().mpc, eps_abs=1e-9), always_trot=True)
+    B = 3
+    batch = MPCController(tight)
+    singles = [MPCController(tight) for _ in range(B)]
+    refs = [UnbatchedMPCController(tight) for _ in range(B)]
+    sim = Simulation(B, SimConfig(dt=0.005, decimation=1, nthread=1), Randomization.evaluation(), seed=0)
+    st = sim.reset(None, None, seeds=[np.random.SeedSequence([0, e]) for e in range(B)])
+    cm = _commands((0.0, 0.0, 0.0), B)
+    twist = TwistReference(0.6, 0.1, 0.5, ramp=0.3)
+    batch.reset(np.arange(B), cm, st)
+    batch.set_planner(twist)
+    for e in range(B):
+        for c in (singles[e], refs[e]):
+            c.reset(np.array([0]), cm.select([e]), st.select([e]))
+            c.set_planner(twist)
+    worst = 0.0
+    for n in range(120):  # 0.6 s: stand-up, first trot steps, several MPC solves
+        cmd = batch.act(st, cm)
+        for e in range(B):
+            for c in (singles[e], refs[e]):
+                ce = c.act(st.select([e]), cm.select([e]))
+                np.testing.assert_allclose(ce.tau[0], cmd.tau[e], atol=2e-3, err_msg=f"{type(c).__name__} step {n}")
+                np.testing.assert_allclose(ce.dq[0], cmd.dq[e], atol=2e-3)
+                np.testing.assert_array_equal(ce.kd[0], cmd.kd[e])
+                worst = max(worst, float(np.abs(ce.tau[0] - cmd.tau[e]).max()))
+        st = sim.step(cmd)
+    assert batch.counters["mpc_solves"].min() >= 20 and not batch.gait.stance().all()
+
+
+def test_bad_env_leaves_the_others_unchanged():
+    """A non-finite state in one env: that env gets a PD stand (counted), the others' commands are
+    those of a batch without it (to rounding: numpy's kernels may order sums by batch size)."""
+    B = 3
+    sim = Simulation(B, SimConfig(dt=0.005, decimation=1, nthread=1), Randomization.evaluation(), seed=0)
+    st = sim.reset(None, None, seeds=[np.random.SeedSequence([0, e]) for e in range(B)])
+    cm = _commands((1.0, 0.0, 0.0), B)
+    a, b = MPCController(), MPCController()
+    a.reset(np.arange(B), cm, st)
+    keep = [0, 2]
+    b.reset(np.arange(2), cm.select(keep), st.select(keep))
+    for n in range(30):
+        bad = st.select(np.arange(B))
+        if n >= 10:
+            bad.base_lin_vel_b[1] = np.nan
+        ca, cb = a.act(bad, cm), b.act(st.select(keep), cm.select(keep))
+        for f in ("q", "dq", "kp", "kd", "tau"):
+            np.testing.assert_allclose(getattr(ca, f)[keep], getattr(cb, f), rtol=0, atol=1e-9)
+        if n >= 10:
+            assert ca.kp[1].min() > 0 and np.isfinite(ca.tau[1]).all()  # PD stand for the bad env
+        st = sim.step(ca)
+    assert a.episode_events(1)["controller_errors"] == 20
+    assert a.episode_events(0)["controller_errors"] == 0 and a.episode_events(2)["controller_errors"] == 0
 
 
 def test_registered():
-    assert make("mpc").name == "mpc" and not make("mpc").batched
+    c = make("mpc")
+    assert c.name == "mpc" and c.batched and c.default_episodes >= 64
     c = make("mpc-stop")
-    assert c.name == "mpc-stop" and c.control_dt == 0.005
+    assert c.name == "mpc-stop" and c.control_dt == 0.005 and c.batched

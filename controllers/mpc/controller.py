@@ -1,44 +1,61 @@
-"""Convex-MPC Go2 controller: planner reference → SRB MPC forces → stance Jᵀ f, swing Cartesian PD.
+"""Convex-MPC Go2 controller for B envs at once: planner reference → SRB MPC forces → stance Jᵀ f, swing PD.
 
-One ``act`` call per 5 ms (200 Hz leg control, ``control_dt`` 0.005); the MPC is solved every
+``MPCController`` is batched (``batched = True``): one ``act`` call computes the motor commands of
+every env of an evaluation batch, and the evaluation steps them in the same ``mujoco.rollout`` as
+the policies. One call per 5 ms (200 Hz leg control, ``control_dt`` 0.005); the MPC is solved every
 ``mpc_every`` calls (default 6 → 33 Hz, its step ``MPCConfig.dt`` = 0.03 s, horizon 10 = 0.3 s).
-Between solves the stance forces follow the solved force sequence in time.
+Between solves each env's stance forces follow its solved force sequence in time.
 
-Per call:
-1. Pinocchio (same URDF as MuJoCo): foot positions, foot Jacobians (world-aligned), CoM, the
-   leg's nonlinear effects; the composite inertia for the MPC comes from ``ccrba`` at the SRDF
-   standing pose.
-2. Gait clock (trot, :mod:`.gait`); it stands (all feet down) when the reference is at rest and
-   the robot is slow, and trots otherwise.
-3. Every ``mpc_every`` calls: the planner's reference over the horizon → ``X_ref``; lever arms
-   from the current stance feet and the planned footholds; the QP (:mod:`.srb`).
+Per call, vectorized over envs (and legs):
+
+1. :class:`.kinematics.LegKinematics` (constants from the Pinocchio model of the same URDF as
+   MuJoCo): foot positions, world-aligned foot Jacobians, CoM, the legs' nonlinear effects. The
+   MPC's inertia is the trunk's plus a fraction of the legs' (``ccrba`` at the SRDF standing pose).
+2. Gait clocks (trot, :class:`.gait.GaitScheduler`): an env stands (all feet down) when its
+   reference is at rest and the robot is slow, and trots otherwise.
+3. Every ``mpc_every`` calls: each env's planner (per env, ruckig) gives the reference over the
+   horizon → ``X_ref``; lever arms from the current stance feet and the planned footholds; the B
+   QPs are condensed in one numpy call and solved in parallel (:class:`.srb.BatchedConvexMPC`).
 4. Stance legs: ``τ = −J_legᵀ f``. Swing legs: ``τ = J_legᵀ (Kp (p_d − p) + Kd (v_d − v)) + h``
    (``h`` the leg's gravity/Coriolis terms) plus joint damping toward the Jacobian-mapped swing
    velocity; footholds by the Raibert heuristic (:mod:`.swing`).
 
 The planner is :class:`smoothturn.planners.LookaheadPlanner` (``mpc``) or
-:class:`~smoothturn.planners.StopAndGoPlanner` (``mpc-stop``). A planner error keeps the last plan
-or holds the current pose; a QP failure uses :class:`.srb.ConvexMPC`'s fallback; an exception
-anywhere else returns a PD stand command. All are counted in :meth:`episode_events`.
+:class:`~smoothturn.planners.StopAndGoPlanner` (``mpc-stop``). Failures stay in their env: a
+planner error keeps that env's last plan or holds its current pose; a failed QP uses that env's
+fallback (:class:`.srb.BatchedConvexMPC`); an env whose state or command is non-finite gets a PD
+stand command, and so does an env whose robot has fallen (``state.fallen``: no QP is solved for
+it). An exception in the vectorized code returns a PD stand command for every env. All are
+counted per env in :meth:`MPCController.episode_events`.
+
+:class:`.unbatched.UnbatchedMPCController` is the one-env implementation on Pinocchio and CasADi
+that this controller replaced; the tests compare the two.
 """
 from __future__ import annotations
 
 from dataclasses import dataclass, field
 
 import numpy as np
-import pinocchio as pin
 
 from smoothturn import go2
 from smoothturn.sim import MotorCommand, RobotState
 
 from ..base import Commands, Controller
 from .gait import GaitConfig, GaitScheduler
-from .srb import GRAVITY, ConvexMPC, MPCConfig
+from .kinematics import LegKinematics
+from .srb import BatchedConvexMPC, MPCConfig
 from .swing import SwingConfig, raibert_foothold, swing_point
+
+#: PD stand command gains of the fallbacks [N·m/rad, N·m·s/rad]
+STAND_KP, STAND_KD = 60.0, 3.0
+_COUNTERS = ("mpc_solves", "qp_failures", "qp_fallback_shift", "qp_fallback_static", "planner_errors",
+             "controller_errors", "fallen_stand")
 
 
 @dataclass(frozen=True)
 class MPCControllerConfig:
+    """Settings of the convex-MPC controller (batched and unbatched alike)."""
+
     mpc: MPCConfig = field(default_factory=MPCConfig)
     gait: GaitConfig = field(default_factory=GaitConfig)
     swing: SwingConfig = field(default_factory=SwingConfig)
@@ -67,51 +84,89 @@ class MPCControllerConfig:
     #: ground the legs barely rotate with the trunk, so the full composite inertia (fraction 1)
     #: overestimates the roll inertia ~7× and the MPC's roll loop oscillates at its own rate.
     leg_inertia_fraction: float = 0.3
+    #: OpenMP threads for the batched QP solve (``proxsuite.proxqp.dense.solve_in_parallel``); 0: all cores
+    qp_threads: int = 0
 
 
-def _rpy(R: np.ndarray) -> np.ndarray:
-    """ZYX Euler angles (roll, pitch, yaw) of a rotation matrix."""
-    return np.array([np.arctan2(R[2, 1], R[2, 2]), -np.arcsin(np.clip(R[2, 0], -1, 1)), np.arctan2(R[1, 0], R[0, 0])])
 
 
-def _wrap(a):
+def rpy_from_matrix(R: np.ndarray) -> np.ndarray:
+    """``(B, 3)`` ZYX Euler angles (roll, pitch, yaw) of rotation matrices ``(B, 3, 3)``."""
+    return np.stack([np.arctan2(R[:, 2, 1], R[:, 2, 2]), -np.arcsin(np.clip(R[:, 2, 0], -1, 1)),
+                     np.arctan2(R[:, 1, 0], R[:, 0, 0])], -1)
+
+
+def wrap_angle(a):
+    """Angle(s) wrapped to [-π, π)."""
     return (a + np.pi) % (2 * np.pi) - np.pi
 
 
+def mpc_inertia(model, leg_inertia_fraction: float) -> np.ndarray:
+    """``(3, 3)`` MPC body inertia [kg·m²]: trunk + fraction × (composite at the SRDF stand − trunk)."""
+    import pinocchio as pin
+
+    q0 = go2.mj_to_pin_q(go2.standing_qpos())
+    data = model.createData()
+    pin.ccrba(model, data, q0, np.zeros(model.nv))
+    composite = np.array(data.Ig.inertia)  # about the CoM, standing pose
+    trunk = np.array(model.inertias[1].inertia)  # base link about its own CoM
+    return trunk + leg_inertia_fraction * (composite - trunk)
+
+
 class MPCController(Controller):
-    """Convex MPC for one Go2 (``batched = False``), reference from a ruckig planner."""
+    """Convex MPC for B Go2 robots at once (``batched = True``), reference from per-env ruckig planners."""
 
     name = "mpc"
     control_dt = 0.005
-    batched = False
+    batched = True
     n_lookahead = 1
+    #: episodes per cell of the default comparison (an MPC episode costs several policy episodes)
+    default_episodes = 64
 
     def __init__(self, cfg: MPCControllerConfig = MPCControllerConfig(), stop_and_go: bool = False,
                  planner=None):
+        import pinocchio as pin
+
         self.cfg = cfg
         self.stop_and_go = stop_and_go
         if stop_and_go:
             self.name = "mpc-stop"
-        self.model = go2.build_pinocchio_model()
-        self.data = self.model.createData()
-        self.foot_ids = [self.model.getFrameId(n) for n in go2.FOOT_NAMES]
+        model = go2.build_pinocchio_model()
+        data = model.createData()
+        self.kin = LegKinematics(model)
         q0 = go2.mj_to_pin_q(go2.standing_qpos())
-        self.mass = float(pin.computeTotalMass(self.model))
-        pin.ccrba(self.model, self.data, q0, np.zeros(self.model.nv))
-        composite = np.array(self.data.Ig.inertia)  # about the CoM, standing pose
-        trunk = np.array(self.model.inertias[1].inertia)  # base link about its own CoM
-        self.inertia_b = trunk + cfg.leg_inertia_fraction * (composite - trunk)
-        com0 = pin.centerOfMass(self.model, self.data, q0)
-        self.com_offset_b = com0 - q0[:3]  # CoM relative to the base at the standing pose
-        pin.framesForwardKinematics(self.model, self.data, q0)
-        self.nominal_feet_b = np.array([self.data.oMf[f].translation[:2] - q0[:2] for f in self.foot_ids])
-        self.mpc = ConvexMPC(self.mass, self.inertia_b, cfg.mpc)
+        self.mass = float(pin.computeTotalMass(model))
+        self.inertia_b = mpc_inertia(model, cfg.leg_inertia_fraction)
+        self.com_offset_b = pin.centerOfMass(model, data, q0) - q0[:3]  # CoM − base at the standing pose
+        pin.framesForwardKinematics(model, data, q0)
+        self.nominal_feet_b = np.array([data.oMf[model.getFrameId(n)].translation[:2] - q0[:2]
+                                        for n in go2.FOOT_NAMES])
+        self.mpc = BatchedConvexMPC(self.mass, self.inertia_b, cfg.mpc, threads=cfg.qp_threads)
         self.gait = GaitScheduler(cfg.gait)
-        self._planner = planner
-        self._counters = {}
-        self.reset_internal(0.0)
+        self._shared_planner = planner
+        self.planners: list = []
+        self._resize(1)
 
-    # --------------------------------------------------------------- planner
+    # --------------------------------------------------------------- memory
+    def _resize(self, B: int) -> None:
+        N = self.cfg.mpc.horizon
+        self.num_envs = B
+        self.gait.resize(B)
+        self.mpc.resize(B)
+        self.calls = np.zeros(B, dtype=int)
+        self.forces = np.zeros((B, N, 4, 3))  # last MPC solution per env
+        self.has_forces = np.zeros(B, dtype=bool)
+        self.t_solve = np.zeros(B)
+        self.swing_start = np.zeros((B, 4, 3))
+        self.footholds = np.zeros((B, 4, 3))
+        self.was_stance = np.ones((B, 4), dtype=bool)
+        self.ref_pos = np.zeros((B, N + 1, 3))
+        self.ref_vel = np.zeros((B, N + 1, 3))
+        self.holding = np.zeros(B, dtype=bool)  # planner failed: hold ref_hold
+        self.ref_hold = np.zeros((B, 3))
+        self.counters = {k: np.zeros(B, dtype=int) for k in _COUNTERS}
+        self.planners = [self._shared_planner] * B
+
     def _make_planner(self):
         from smoothturn.planners import LookaheadPlanner, PlannerConfig, PlannerLimits, StopAndGoPlanner
 
@@ -123,205 +178,237 @@ class MPCController(Controller):
         return StopAndGoPlanner(pc) if self.stop_and_go else LookaheadPlanner(pc)
 
     # ----------------------------------------------------------------- reset
-    def reset_internal(self, t: float) -> None:
-        self.mpc.reset()
-        self.gait.reset(t, standing=not self.cfg.always_trot)
-        self.calls = 0
-        self.forces = None  # (N, 4, 3) last MPC solution
-        self.t_solve = t
-        self.swing_start = np.zeros((4, 3))
-        self.footholds = np.zeros((4, 3))
-        self.was_stance = np.ones(4, dtype=bool)
-        self.ref_hold = None  # (3,) pose to hold if the planner fails
-        self._counters = dict(mpc_solves=0, qp_failures=0, qp_fallback_shift=0, qp_fallback_static=0,
-                              planner_errors=0, controller_errors=0)
-        self._fail0 = (self.mpc.fail_count, self.mpc.fallback_shift_count, self.mpc.fallback_static_count)
-
     def reset(self, env_ids, commands: Commands, state: RobotState) -> None:
-        t = float(state.time[0])
-        self.reset_internal(t)
-        if self._planner is None:
-            self._planner = self._make_planner()
-        n = int(commands.num_goals[0])
-        goals = np.asarray(commands.goals_w[0, :n], dtype=float)
-        try:
-            self._planner.reset(goals, self._planar_state(state), t=t)
-        except Exception:
-            self._counters["planner_errors"] += 1
-            self.ref_hold = state.pose_w[0].copy()
+        B = state.num_envs
+        if B != self.num_envs:
+            self._resize(B)
+        ids = np.arange(B) if env_ids is None else np.atleast_1d(np.asarray(env_ids, dtype=int))
+        t = state.time[ids]
+        self.gait.reset(t, standing=not self.cfg.always_trot, env_ids=ids)
+        self.mpc.reset(ids)
+        self.calls[ids] = 0
+        self.has_forces[ids] = False
+        self.t_solve[ids] = t
+        self.swing_start[ids] = 0.0
+        self.footholds[ids] = 0.0
+        self.was_stance[ids] = True
+        self.holding[ids] = False
+        for k in self.counters:
+            self.counters[k][ids] = 0
+        for counter in (self.mpc.fail_count, self.mpc.fallback_shift_count, self.mpc.fallback_static_count,
+                        self.mpc.retry_count):
+            counter[ids] = 0
+        planar = self._planar_state(state)
+        for e in ids:
+            if self._shared_planner is not None:
+                self.planners[e] = self._shared_planner
+                continue
+            self.planners[e] = self._make_planner()
+            n = int(commands.num_goals[e])
+            try:
+                self.planners[e].reset(np.asarray(commands.goals_w[e, :n], dtype=float), planar[e], t=float(state.time[e]))
+            except Exception:  # noqa: BLE001 — a planner failure holds this env's pose
+                self.counters["planner_errors"][e] += 1
+                self.holding[e] = True
+                self.ref_hold[e] = state.pose_w[e]
 
-    def set_planner(self, planner) -> None:
-        """Use any object with ``sample_horizon(t0, dt, steps)`` (and optionally ``update``)."""
-        self._planner = planner
+    def set_planner(self, planner, env_ids=None) -> None:
+        """Drive ``env_ids`` (default all) from ``planner``: any object with ``sample_horizon(t0, dt,
+        steps)`` (and optionally ``update``). One object serves every env given (fine for stateless
+        references such as :class:`.reference.TwistReference`)."""
+        ids = range(self.num_envs) if env_ids is None else np.atleast_1d(env_ids)
+        for e in ids:
+            self.planners[int(e)] = planner
+            self.holding[int(e)] = False
 
     def episode_events(self, env_id: int = 0) -> dict:
-        c = dict(self._counters)
-        c["qp_failures"] = self.mpc.fail_count - self._fail0[0]
-        c["qp_fallback_shift"] = self.mpc.fallback_shift_count - self._fail0[1]
-        c["qp_fallback_static"] = self.mpc.fallback_static_count - self._fail0[2]
+        e = int(env_id)
+        c = {k: int(v[e]) for k, v in self.counters.items()}
+        c["qp_failures"] = int(self.mpc.fail_count[e])
+        c["qp_fallback_shift"] = int(self.mpc.fallback_shift_count[e])
+        c["qp_fallback_static"] = int(self.mpc.fallback_static_count[e])
         return c
 
     @staticmethod
     def _planar_state(state: RobotState) -> np.ndarray:
-        return np.array([state.base_pos_w[0, 0], state.base_pos_w[0, 1], state.yaw[0],
-                         state.base_lin_vel_w[0, 0], state.base_lin_vel_w[0, 1], state.yaw_rate[0]])
+        """``(B, 6)``: x, y, yaw, vx, vy (world), yaw rate."""
+        return np.column_stack([state.base_pos_w[:, :2], state.yaw, state.base_lin_vel_w[:, :2], state.yaw_rate])
 
     # ------------------------------------------------------------------- act
-    def act(self, state: RobotState, commands: Commands) -> MotorCommand:
+    def act(self, state: RobotState, commands: Commands | None = None) -> MotorCommand:
+        B = state.num_envs
+        if B != self.num_envs:
+            raise ValueError(f"act() got {B} envs but reset() was called with {self.num_envs}")
         try:
-            return self._act(state, commands)
-        except Exception:
-            self._counters["controller_errors"] += 1
-            return MotorCommand.pd(go2.DEFAULT_JOINT_POS[None], 60.0, 3.0)
+            with np.errstate(all="ignore"):
+                tau, dq_des, kd, ok = self._act(state, commands)
+        except Exception:  # noqa: BLE001 — a bug must not kill the evaluation: stand everywhere
+            self.counters["controller_errors"] += 1
+            return MotorCommand.pd(np.tile(go2.DEFAULT_JOINT_POS, (B, 1)), STAND_KP, STAND_KD)
+        stand = ~ok
+        kp = np.zeros((B, 12))
+        q = np.zeros((B, 12))
+        if stand.any():
+            q[stand] = go2.DEFAULT_JOINT_POS
+            kp[stand] = STAND_KP
+            kd[stand] = STAND_KD
+            dq_des[stand] = 0.0
+            tau[stand] = 0.0
+        return MotorCommand(q=q, dq=dq_des, kp=kp, kd=kd, tau=tau)
 
-    def _reference(self, t: float, state: RobotState, commands: Commands | None):
-        """``(N+1, 3)`` pose and ``(N+1, 3)`` rate reference at t, t + dt, …, t + N dt."""
-        N, dt = self.cfg.mpc.horizon, self.cfg.mpc.dt
-        if self.ref_hold is None and self._planner is not None:
-            try:
-                if commands is not None and hasattr(self._planner, "update"):
-                    self._planner.update(t, self._planar_state(state), int(commands.k[0]))
-                ref = self._planner.sample_horizon(t, dt, N + 1)
-                pos, vel = np.array(ref.pos, dtype=float), np.array(ref.vel, dtype=float)
-                if self.cfg.yaw_preview > 0:  # heading leads the planner's yaw (see config)
-                    ahead = self._planner.sample_horizon(t + self.cfg.yaw_preview, dt, N + 1)
-                    pos[:, 2] = np.asarray(ahead.pos, dtype=float)[:, 2]
-                    vel[:, 2] = np.asarray(ahead.vel, dtype=float)[:, 2]
-                if np.isfinite(pos).all() and np.isfinite(vel).all():
-                    return pos, vel
-                raise FloatingPointError("non-finite reference")
-            except Exception:
-                self._counters["planner_errors"] += 1
-                self.ref_hold = state.pose_w[0].copy()
-        if self.ref_hold is None:
-            self.ref_hold = state.pose_w[0].copy()
-        return np.tile(self.ref_hold, (N + 1, 1)), np.zeros((N + 1, 3))
-
-    def _act(self, state: RobotState, commands: Commands | None) -> MotorCommand:
+    def _reference(self, envs: np.ndarray, state: RobotState, commands: Commands | None) -> None:
+        """Fill ``ref_pos``/``ref_vel (B, N+1, 3)`` of ``envs`` at t, t + dt, …, t + N dt from their planners."""
         cfg = self.cfg
-        t = float(state.time[0])
-        model, data = self.model, self.data
-        quat = state.base_quat_w[0]
-        q = np.concatenate([state.base_pos_w[0], quat[[1, 2, 3, 0]], state.joint_pos[0]])
-        v = np.concatenate([state.base_lin_vel_b[0], state.base_ang_vel_b[0], state.joint_vel[0]])
-        pin.forwardKinematics(model, data, q, v)
-        pin.computeJointJacobians(model, data, q)
-        pin.updateFramePlacements(model, data)
-        com = pin.centerOfMass(model, data, q, v)
-        nle = pin.nonLinearEffects(model, data, q, v)[6:]
-        R = data.oMi[1].rotation
-        feet = np.array([data.oMf[f].translation for f in self.foot_ids])
-        J = [pin.getFrameJacobian(model, data, f, pin.LOCAL_WORLD_ALIGNED)[:3] for f in self.foot_ids]
-        foot_vel = np.array([J[i] @ v for i in range(4)])
+        N, dt = cfg.mpc.horizon, cfg.mpc.dt
+        m = cfg.yaw_preview / dt
+        m_int = int(round(m)) if abs(m - round(m)) < 1e-9 else None
+        planar = self._planar_state(state)
+        for e in envs:
+            planner = self.planners[e]
+            if not self.holding[e] and planner is not None:
+                t = float(state.time[e])
+                try:
+                    if commands is not None and hasattr(planner, "update"):
+                        planner.update(t, planar[e], int(commands.k[e]))
+                    if cfg.yaw_preview > 0 and m_int is not None:  # one sample covers the preview
+                        ref = planner.sample_horizon(t, dt, N + 1 + m_int)
+                        pos, vel = np.array(ref.pos[:N + 1], dtype=float), np.array(ref.vel[:N + 1], dtype=float)
+                        pos[:, 2] = ref.pos[m_int:m_int + N + 1, 2]
+                        vel[:, 2] = ref.vel[m_int:m_int + N + 1, 2]
+                    else:
+                        ref = planner.sample_horizon(t, dt, N + 1)
+                        pos, vel = np.array(ref.pos, dtype=float), np.array(ref.vel, dtype=float)
+                        if cfg.yaw_preview > 0:  # heading leads the planner's yaw (see config)
+                            ahead = planner.sample_horizon(t + cfg.yaw_preview, dt, N + 1)
+                            pos[:, 2] = np.asarray(ahead.pos, dtype=float)[:, 2]
+                            vel[:, 2] = np.asarray(ahead.vel, dtype=float)[:, 2]
+                    if not (np.isfinite(pos).all() and np.isfinite(vel).all()):
+                        raise FloatingPointError("non-finite reference")
+                    self.ref_pos[e], self.ref_vel[e] = pos, vel
+                    continue
+                except Exception:  # noqa: BLE001 — this env holds its pose from now on
+                    self.counters["planner_errors"][e] += 1
+                    self.holding[e] = True
+                    self.ref_hold[e] = state.pose_w[e]
+            if not self.holding[e]:
+                self.holding[e] = True
+                self.ref_hold[e] = state.pose_w[e]
+            self.ref_pos[e] = self.ref_hold[e]
+            self.ref_vel[e] = 0.0
 
-        # ---- MPC (every mpc_every calls): reference, gait, QP
-        if self.calls % cfg.mpc_every == 0 or self.forces is None:
-            ref_pos, ref_vel = self._reference(t, state, commands)
-            self.ref_pos, self.ref_vel = ref_pos, ref_vel
-            speed = float(np.hypot(*ref_vel[0, :2]))
-            moving = speed > 0.05 or abs(ref_vel[0, 2]) > 0.05 or np.abs(ref_vel[:, :2]).max() > 0.05
-            robot_moving = state.planar_speed[0] > 0.15 or abs(state.yaw_rate[0]) > 0.3
-            pose_err = np.hypot(*(state.base_pos_w[0, :2] - ref_pos[0, :2]))
-            self.gait.standing = (cfg.stand_when_idle and not cfg.always_trot and not moving
-                                  and not robot_moving and pose_err < 0.05)
-            self.gait.set_speed(speed)
+    def _act(self, state: RobotState, commands: Commands | None):
+        cfg = self.cfg
+        B = state.num_envs
+        t = state.time
+        kin = self.kin.compute(state.base_pos_w, state.base_quat_w, state.base_lin_vel_b, state.base_ang_vel_b,
+                               state.joint_pos, state.joint_vel)
+        finite = (np.isfinite(state.base_pos_w).all(1) & np.isfinite(state.base_quat_w).all(1)
+                  & np.isfinite(state.base_lin_vel_b).all(1) & np.isfinite(state.base_ang_vel_b).all(1)
+                  & np.isfinite(state.joint_pos).all(1) & np.isfinite(state.joint_vel).all(1))
+        live = finite & ~state.fallen
+        self.counters["controller_errors"][~finite] += 1
+        self.counters["fallen_stand"][finite & state.fallen] += 1
+
+        # ---- MPC ticks: reference, gait mode
+        tick = live & ((self.calls % cfg.mpc_every == 0) | ~self.has_forces)
+        envs = np.flatnonzero(tick)
+        if envs.size:
+            self._reference(envs, state, commands)
+            rv = self.ref_vel[envs]
+            speed = np.hypot(rv[:, 0, 0], rv[:, 0, 1])
+            moving = (speed > 0.05) | (np.abs(rv[:, 0, 2]) > 0.05) | (np.abs(rv[:, :, :2]).max((1, 2)) > 0.05)
+            robot_moving = (state.planar_speed[envs] > 0.15) | (np.abs(state.yaw_rate[envs]) > 0.3)
+            pose_err = np.hypot(*(state.base_pos_w[envs, :2] - self.ref_pos[envs, 0, :2]).T)
+            self.gait.standing[envs] = (cfg.stand_when_idle and not cfg.always_trot) & ~moving & ~robot_moving \
+                & (pose_err < 0.05)
+            self.gait.set_speed(speed, envs)
         self.gait.advance(t)
         stance = self.gait.stance()
 
-        # lift-off / touch-down bookkeeping
-        for i in range(4):
-            if self.was_stance[i] and not stance[i]:
-                self.swing_start[i] = feet[i]
+        # lift-off bookkeeping, then footholds of swinging legs (every call)
+        lift = self.was_stance & ~stance
+        self.swing_start[lift] = kin.feet_w[lift]
         self.was_stance = stance.copy()
-
-        # ---- footholds of swinging legs (updated every call)
-        yaw = _rpy(R)[2]
-        ref_v_w = np.array([self.ref_vel[0, 0], self.ref_vel[0, 1], 0.0])
-        ref_w = float(self.ref_vel[0, 2])
+        yaw = rpy_from_matrix(kin.R)[:, 2]
         prog = self.gait.swing_progress()
         t_sw = self.gait.swing_duration()
-        for i in range(4):
-            if not stance[i]:
-                t_td = (1.0 - prog[i]) * t_sw
-                self.footholds[i] = raibert_foothold(self.nominal_feet_b[i], state.base_pos_w[0], yaw,
-                                                     state.base_lin_vel_w[0], ref_v_w, ref_w, t_td,
-                                                     self.gait.stance_duration(), cfg.base_height, cfg.swing,
-                                                     ground_z=go2.FOOT_RADIUS)
+        t_td = (1.0 - prog) * t_sw[:, None]
+        ref_v = self.ref_vel[:, 0]  # (B, 3): vx, vy, yaw rate
+        fh = raibert_foothold(self.nominal_feet_b[None], state.base_pos_w[:, None], yaw[:, None],
+                              state.base_lin_vel_w[:, None], ref_v[:, None, :2], ref_v[:, None, 2], t_td,
+                              self.gait.stance_duration()[:, None], cfg.base_height, cfg.swing,
+                              ground_z=go2.FOOT_RADIUS)
+        self.footholds = np.where(stance[..., None], self.footholds, fh)
 
-        if self.calls % cfg.mpc_every == 0 or self.forces is None:
-            self._solve_mpc(state, R, com, feet, stance)
+        if envs.size:
+            self._solve_mpc(envs, state, kin, stance)
         self.calls += 1
 
         # ---- joint torques
-        tau = np.zeros(12)
-        dq_des = np.zeros(12)
-        kd = np.zeros(12)
-        k = min(int((t - self.t_solve) / cfg.mpc.dt + 1e-9), self.forces.shape[0] - 1)
-        f_now = self.forces[k]
-        kp_c = np.asarray(cfg.swing.kp)
-        kd_c = np.asarray(cfg.swing.kd)
-        for i in range(4):
-            cols = slice(6 + 3 * i, 9 + 3 * i)
-            Jl = J[i][:, cols]
-            js = slice(3 * i, 3 * i + 3)
-            if stance[i]:
-                tau[js] = -Jl.T @ f_now[i]
-            else:
-                p_d, v_d = swing_point(self.swing_start[i], self.footholds[i], prog[i], t_sw, cfg.swing.apex)
-                f = kp_c * (p_d - feet[i]) + kd_c * (v_d - foot_vel[i])
-                tau[js] = Jl.T @ f + nle[js]
-                # joint velocity that realizes v_d given the base motion
-                v_base = J[i][:, :6] @ v[:6]
-                try:
-                    dq_des[js] = np.linalg.solve(Jl, v_d - v_base)
-                except np.linalg.LinAlgError:
-                    dq_des[js] = 0.0
-                kd[js] = cfg.swing.joint_kd
+        N = cfg.mpc.horizon
+        k = np.clip(((t - self.t_solve) / cfg.mpc.dt + 1e-9).astype(int), 0, N - 1)
+        f_now = self.forces[np.arange(B), k]  # (B, 4, 3)
+        J = kin.jac_w  # (B, 4, 3, 3)
+        Jt = np.swapaxes(J, -1, -2)
+        tau_st = -(Jt @ f_now[..., None])[..., 0]
+        p_d, v_d = swing_point(self.swing_start, self.footholds, prog, t_sw[:, None], cfg.swing.apex)
+        f_sw = np.asarray(cfg.swing.kp) * (p_d - kin.feet_w) + np.asarray(cfg.swing.kd) * (v_d - kin.foot_vel_w)
+        tau_sw = (Jt @ f_sw[..., None])[..., 0] + kin.nle.reshape(B, 4, 3)
+        det = np.linalg.det(J)
+        regular = np.abs(det) > 1e-12
+        J_safe = np.where(regular[..., None, None], J, np.eye(3))
+        dq_sw = np.linalg.solve(J_safe, (v_d - kin.foot_vel_base_w)[..., None])[..., 0] * regular[..., None]
+        swing = ~stance[..., None]
+        tau = np.where(swing, tau_sw, tau_st).reshape(B, 12)
+        dq_des = np.where(swing, dq_sw, 0.0).reshape(B, 12)
+        kd = np.where(swing, cfg.swing.joint_kd, 0.0) * np.ones((B, 4, 3))
         tau = np.clip(tau, -go2.TORQUE_LIMIT, go2.TORQUE_LIMIT)
         dq_des = np.clip(dq_des, -go2.VELOCITY_LIMIT, go2.VELOCITY_LIMIT)
-        return MotorCommand(q=np.zeros((1, 12)), dq=dq_des[None], kp=np.zeros((1, 12)), kd=kd[None], tau=tau[None])
+        out_ok = np.isfinite(tau).all(1) & np.isfinite(dq_des).all(1)
+        self.counters["controller_errors"][finite & ~out_ok] += 1
+        return tau, dq_des, kd.reshape(B, 12), live & out_ok
 
-    def _solve_mpc(self, state: RobotState, R: np.ndarray, com: np.ndarray, feet: np.ndarray,
-                   stance: np.ndarray) -> None:
+    def _solve_mpc(self, envs: np.ndarray, state: RobotState, kin, stance: np.ndarray) -> None:
         cfg = self.cfg
         N, dt = cfg.mpc.horizon, cfg.mpc.dt
-        ref_pos, ref_vel = self.ref_pos, self.ref_vel
-        rpy = _rpy(R)
-        yaw = ref_pos[0, 2] + _wrap(rpy[2] - ref_pos[0, 2])  # unwrapped next to the reference
-        rpy[2] = yaw
-        omega_w = R @ state.base_ang_vel_b[0]
-        x0 = np.concatenate([rpy, com, omega_w, state.base_lin_vel_w[0], [1.0]])
+        E = envs.size
+        ref_pos, ref_vel = self.ref_pos[envs], self.ref_vel[envs]
+        R = kin.R[envs]
+        com = kin.com_w[envs]
+        rpy = rpy_from_matrix(R)
+        rpy[:, 2] = ref_pos[:, 0, 2] + wrap_angle(rpy[:, 2] - ref_pos[:, 0, 2])  # unwrapped next to the reference
+        omega_w = (R @ state.base_ang_vel_b[envs][..., None])[..., 0]
+        x0 = np.concatenate([rpy, com, omega_w, state.base_lin_vel_w[envs], np.ones((E, 1))], axis=1)
         # reference at t + dt (k+1), k = 0..N-1
-        xref = np.zeros((13, N))
-        yaw_ref = ref_pos[1:, 2]
+        yaw_ref = ref_pos[:, 1:, 2]  # (E, N)
         c, s = np.cos(yaw_ref), np.sin(yaw_ref)
         off = self.com_offset_b
-        xy = ref_pos[1:, :2] + np.stack([c * off[0] - s * off[1], s * off[0] + c * off[1]], axis=1)
+        xy = ref_pos[:, 1:, :2] + np.stack([c * off[0] - s * off[1], s * off[0] + c * off[1]], axis=-1)
         # keep the reference within reach of the robot (the planner replans on larger errors)
-        d = xy[0] - com[:2]
-        nd = np.linalg.norm(d)
-        if nd > cfg.max_pos_error:
-            xy -= d * (1 - cfg.max_pos_error / nd)
-        xref[2] = yaw_ref
-        xref[3:5] = xy.T
-        xref[5] = cfg.base_height + off[2]
-        xref[8] = ref_vel[1:, 2]
-        xref[9:11] = ref_vel[1:, :2].T
-        xref[12] = 1.0
-        contacts = self.gait.horizon(dt, N)
-        contacts[0] = contacts[0]  # first step: schedule at t + dt
+        d = xy[:, 0] - com[:, :2]
+        nd = np.linalg.norm(d, axis=1)
+        shrink = np.where(nd > cfg.max_pos_error, 1 - cfg.max_pos_error / np.maximum(nd, 1e-12), 0.0)
+        xy = xy - (d * shrink[:, None])[:, None, :]
+        xref = np.zeros((E, 13, N))
+        xref[:, 2] = yaw_ref
+        xref[:, 3:5] = np.swapaxes(xy, 1, 2)
+        xref[:, 5] = cfg.base_height + off[2]
+        xref[:, 8] = ref_vel[:, 1:, 2]
+        xref[:, 9:11] = np.swapaxes(ref_vel[:, 1:, :2], 1, 2)
+        xref[:, 12] = 1.0
+        contacts = self.gait.horizon(dt, N)[envs]
+        st = stance[envs]
         # lever arms: stance feet where they are, swinging feet at their footholds
-        foot_pts = np.where(stance[:, None], feet, self.footholds)
-        com_traj = np.vstack([com[:2] + (xy[k] - xy[0]) for k in range(N)])
-        r = np.zeros((12, N))
-        for k in range(N):
-            for i in range(4):
-                r[3 * i:3 * i + 2, k] = foot_pts[i, :2] - com_traj[k]
-                r[3 * i + 2, k] = foot_pts[i, 2] - xref[5, k]
+        foot_pts = np.where(st[..., None], kin.feet_w[envs], self.footholds[envs])  # (E, 4, 3)
+        com_traj = com[:, None, :2] + (xy - xy[:, :1])  # (E, N, 2)
+        r = np.empty((E, N, 4, 3))
+        r[..., :2] = foot_pts[:, None, :, :2] - com_traj[:, :, None, :]
+        r[..., 2] = foot_pts[:, None, :, 2] - xref[:, 5, :, None]
+        r = np.swapaxes(r.reshape(E, N, 12), 1, 2)
         # the first control interval uses the current stance (forces act now)
-        sched = contacts.copy()
-        sched[0] = stance
-        forces, ok = self.mpc.solve(x0, xref, r, yaw_ref, sched)
-        self.forces = forces
-        self.t_solve = float(state.time[0])
-        self._counters["mpc_solves"] += 1
+        contacts[:, 0] = st
+        forces, _ = self.mpc.solve(x0, xref, r, yaw_ref, contacts, envs)
+        self.forces[envs] = forces
+        self.has_forces[envs] = True
+        self.t_solve[envs] = state.time[envs]
+        self.counters["mpc_solves"][envs] += 1

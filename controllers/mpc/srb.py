@@ -298,3 +298,264 @@ class ConvexMPC:
         tang = f[..., :2]
         f[..., :2] = np.clip(tang, -self.cfg.mu * fz, self.cfg.mu * fz)
         return f
+
+
+# --------------------------------------------------------------------------- B envs at once
+
+
+def condense_batch(mass: float, inertia_b: np.ndarray, cfg: MPCConfig, x0: np.ndarray, xref: np.ndarray,
+                   r: np.ndarray, yaw: np.ndarray, q_weights: np.ndarray, alpha: float):
+    """The condensed ``(H (B, 12N, 12N), g (B, 12N))`` of :func:`build_qp_function` for B envs in numpy.
+
+    Assembled from :func:`condense_blocks` (which the batched MPC uses directly, to cut each env's
+    stance rows out of the blocks without building the full matrices).
+    """
+    Hs, Hc, g = condense_blocks(mass, inertia_b, cfg, x0, xref, r, yaw, q_weights, alpha)
+    return Hs + Hc, g
+
+
+def condense_blocks(mass: float, inertia_b: np.ndarray, cfg: MPCConfig, x0: np.ndarray, xref: np.ndarray,
+                    r: np.ndarray, yaw: np.ndarray, q_weights: np.ndarray, alpha: float):
+    """Condensed QP for B envs as ``(Hs (B, 12N, 12N), Hc (12N, 12N), g (B, 12N))``, H = Hs + Hc.
+
+    ``Hs`` is the state-dependent part (orientation and angular-velocity terms), ``Hc`` the
+    state-independent part (position/velocity terms and α I), shared by all envs.
+
+    ``x0 (B, 13)``, ``xref (B, 13, N)``, ``r (B, 12, N)`` foot − CoM [m, world], ``yaw (B, N)``,
+    ``q_weights (13,)``. Same dynamics, discretization and cost as the CasADi function (the tests
+    compare the two), but built from the structure of the SRB dynamics instead of the dense
+    ``Suᵀ Q Su``: a force ``u_j`` acts on the state at step ``k + 1 > j`` only through
+
+    * angular velocity ``ω``: ``Bω_j = I_w⁻¹ [r_j]× dt`` (constant for every later step),
+    * orientation ``Θ``: ``(S_k − S_j) Bω_j`` with ``S_k = Σ_{m ≤ k} Rz(ψ_m)ᵀ dt``,
+    * velocity ``v``: ``Bv = dt / m`` per foot, and position ``p``: ``(k − j) dt Bv``,
+
+    so each block ``H_ij = Σ_{k ≥ max(i, j)} Su_kiᵀ Q Su_kj`` is a short sum of 3 × 3 products (suffix
+    sums over k), computed for all envs and block pairs at once: O(B N² · 3³) work instead of
+    O(B (13 N)(12 N)²).
+    """
+    N, dt = cfg.horizon, cfg.dt
+    B = x0.shape[0]
+    q = np.asarray(q_weights, dtype=float)
+    qT, qp_, qw, qv = q[0:3], q[3:6], q[6:9], q[9:12]
+    c, s = np.cos(yaw), np.sin(yaw)  # (B, N)
+    Rz = np.zeros((B, N, 3, 3))
+    Rz[..., 0, 0], Rz[..., 0, 1], Rz[..., 1, 0], Rz[..., 1, 1], Rz[..., 2, 2] = c, -s, s, c, 1.0
+    RzT = np.swapaxes(Rz, -1, -2)
+    Iw_inv = Rz @ np.linalg.inv(inertia_b) @ RzT  # (B, N, 3, 3)
+    rv = np.swapaxes(r, 1, 2).reshape(B, N, 4, 3)  # (B, N, foot, xyz)
+    z = np.zeros_like(rv[..., 0])
+    skew = np.stack([np.stack([z, -rv[..., 2], rv[..., 1]], -1), np.stack([rv[..., 2], z, -rv[..., 0]], -1),
+                     np.stack([-rv[..., 1], rv[..., 0], z], -1)], -2)  # (B, N, 4, 3, 3)
+    Bw = np.moveaxis(Iw_inv[:, :, None] @ skew * dt, 2, 3).reshape(B, N, 3, NU)  # (B, N, 3, 12)
+    S = np.cumsum(RzT * dt, axis=1)  # (B, N, 3, 3), S_k = Σ_{m ≤ k} Rz_mᵀ dt
+    # free response x_{k+1} = A_k x_k (A as in build_qp_function)
+    xs = np.empty((B, N, NX))
+    xk = np.asarray(x0, dtype=float)
+    for k in range(N):
+        nxt = xk.copy()
+        nxt[:, 0:3] += (RzT[:, k] @ xk[:, 6:9, None])[..., 0] * dt
+        nxt[:, 3:6] += xk[:, 9:12] * dt
+        nxt[:, 11] -= GRAVITY * dt * xk[:, 12]
+        xs[:, k] = xk = nxt
+    w = q * (xs - np.swapaxes(xref, 1, 2))  # (B, N, 13) weighted state error
+    kk = np.arange(N)
+    m = np.maximum(kk[:, None], kk[None, :])  # (N, N) max(i, j)
+
+    def suffix(a):  # Σ_{k ≥ m} a_k along axis 1
+        return np.flip(np.cumsum(np.flip(a, 1), 1), 1)
+
+    # ---- Hessian, orientation/angular-velocity part: Bω_iᵀ G_ij Bω_j
+    QS = qT[:, None] * S  # (B, N, 3, 3) Q_Θ S_k
+    SS = suffix(np.swapaxes(S, -1, -2) @ QS)  # Σ_{k≥m} S_kᵀ Q S_k
+    Sq = suffix(QS)  # Σ_{k≥m} Q S_k
+    n = (N - m).astype(float)[None, :, :, None, None]
+    Si = S[:, :, None]  # (B, N, 1, 3, 3) over i
+    Sj = S[:, None, :]  # over j
+    G = (SS[:, m] - np.swapaxes(Si, -1, -2) @ Sq[:, m] - np.swapaxes(Sq[:, m], -1, -2) @ Sj
+         + n * (np.swapaxes(Si, -1, -2) @ (qT[:, None] * Sj)) + n * np.diag(qw))
+    T = np.ascontiguousarray(np.swapaxes(G @ Bw[:, None], 2, 3)).reshape(B, N, 3, N * NU)  # (B, i, x, (j, c))
+    Hs = (np.swapaxes(Bw, -1, -2) @ T).reshape(B, N * NU, N * NU)  # rows (i, a), columns (j, c)
+    # ---- position/velocity part and regularization: state independent
+    Hc = _hv_block(mass, cfg, tuple(qp_), tuple(qv), float(alpha))
+    # ---- gradient
+    wT, wp, ww, wv = w[..., 0:3], w[..., 3:6], w[..., 6:9], w[..., 9:12]
+    sw = suffix(ww + 0.0) + suffix((np.swapaxes(S, -1, -2) @ wT[..., None])[..., 0]) \
+        - (np.swapaxes(S, -1, -2) @ suffix(wT)[..., None])[..., 0]  # (B, N, 3)
+    gv = suffix(wv) + dt * (suffix(kk[None, :, None] * wp) - kk[None, :, None] * suffix(wp))  # (B, N, 3)
+    g = (np.swapaxes(Bw, -1, -2) @ sw[..., None])[..., 0] + np.tile(gv * (dt / mass), 4)
+    return Hs, Hc, g.reshape(B, N * NU)
+
+
+@functools.lru_cache(maxsize=8)
+def _hv_block(mass: float, cfg: MPCConfig, qp_: tuple, qv: tuple, alpha: float) -> np.ndarray:
+    """``(12N, 12N)``: the position/velocity part of H, ``Σ_k Bvᵀ (Q_v + (k−i)(k−j) dt² Q_p) Bv``, + α I."""
+    N, dt = cfg.horizon, cfg.dt
+    out = np.zeros((N, NU, N, NU))
+    for i in range(N):
+        for j in range(N):
+            ks = np.arange(max(i, j), N)
+            M = np.diag(len(ks) * np.asarray(qv) + np.sum((ks - i) * (ks - j)) * dt * dt * np.asarray(qp_))
+            out[i, :, j, :] = np.kron(np.ones((4, 4)), M) * (dt / mass) ** 2
+    return out.reshape(N * NU, N * NU) + alpha * np.eye(N * NU)
+
+
+class BatchedConvexMPC:
+    """The condensed SRB MPC of :class:`ConvexMPC` for B envs: one numpy condensing, one parallel solve.
+
+    Per env the QP is the same as :class:`ConvexMPC`'s (stance forces only, friction pyramid,
+    ``fz_min ≤ f_z ≤ fz_max``) except that the normal-force bounds are rows of the inequality
+    matrix instead of box bounds, because QPs built in place in a ``proxsuite.proxqp.dense.BatchQP``
+    have no box constraints (the tangential box bounds ``|f_x|, |f_y| ≤ μ fz_max`` are implied by the
+    pyramid and ``f_z ≤ fz_max``). All the envs' QPs of one tick go to
+    ``proxsuite.proxqp.dense.solve_in_parallel`` with ``threads`` OpenMP threads (0: all cores).
+    Each env's primal is warm-started with its own previous solution shifted by one step.
+
+    Failures stay per env: an env whose QP data are non-finite, whose solve does not report
+    ``PROXQP_SOLVED``, or whose result is non-finite or violates the constraints by more than 1 N
+    gets one cold retry, then the fallback of :class:`ConvexMPC` (its previous solution shifted,
+    else the static stance), counted in that env's ``fail_count`` / ``fallback_*_count``.
+    """
+
+    def __init__(self, mass: float, inertia_b: np.ndarray, cfg: MPCConfig = MPCConfig(), threads: int = 0):
+        self.cfg = cfg
+        self.mass = float(mass)
+        self.inertia_b = np.asarray(inertia_b, dtype=float)
+        self.threads = int(threads)
+        self.q = np.r_[np.asarray(cfg.q_weights, dtype=float), 0.0]
+        self.num_envs = 0
+        self.resize(1)
+        self.last_status: list[str] = []
+        self.solve_times: list[float] = []  #: wall seconds per batched solve (all envs of a tick)
+        self.build_times: list[float] = []  #: wall seconds per batched condensing
+        self.parallel_times: list[float] = []  #: wall seconds inside solve_in_parallel
+
+    def resize(self, num_envs: int) -> None:
+        """Allocate per-env memory for ``num_envs`` envs (clears it)."""
+        B = self.num_envs = int(num_envs)
+        N = self.cfg.horizon
+        self.prev_u = np.zeros((B, N, 4, 3))
+        self.has_prev = np.zeros(B, dtype=bool)
+        self.fail_count = np.zeros(B, dtype=int)
+        self.retry_count = np.zeros(B, dtype=int)
+        self.fallback_shift_count = np.zeros(B, dtype=int)
+        self.fallback_static_count = np.zeros(B, dtype=int)
+
+    def reset(self, env_ids=None) -> None:
+        """Forget the warm starts of ``env_ids`` (default all)."""
+        ids = slice(None) if env_ids is None else np.asarray(env_ids, dtype=int)
+        self.has_prev[ids] = False
+
+    def _threads(self) -> int:
+        import os
+        return self.threads if self.threads > 0 else (os.cpu_count() or 1)
+
+    @functools.lru_cache(maxsize=64)
+    def _constraints(self, nf: int):
+        """``C (5 nf, 3 nf)``, lower and upper bounds: friction pyramid and normal-force rows per foot-step."""
+        mu = self.cfg.mu
+        blk = np.array([[1, 0, -mu], [-1, 0, -mu], [0, 1, -mu], [0, -1, -mu], [0, 0, 1]], dtype=float)
+        C = np.kron(np.eye(nf), blk)
+        lo = np.tile([-1e20, -1e20, -1e20, -1e20, self.cfg.fz_min], nf)
+        hi = np.tile([0.0, 0.0, 0.0, 0.0, self.cfg.fz_max], nf)
+        return C, lo, hi
+
+    def solve(self, x0: np.ndarray, xref: np.ndarray, r: np.ndarray, yaw: np.ndarray, contacts: np.ndarray,
+              envs=None) -> tuple[np.ndarray, np.ndarray]:
+        """Forces ``(E, N, 4, 3)`` [N, world] and ``ok (E,)`` for the envs ``envs`` (default all).
+
+        ``x0 (E, 13)``, ``xref (E, 13, N)``, ``r (E, 12, N)``, ``yaw (E, N)``, ``contacts (E, N, 4)``
+        for those E envs (``envs`` indexes this object's per-env memory).
+        """
+        cfg = self.cfg
+        N = cfg.horizon
+        envs = np.arange(self.num_envs) if envs is None else np.asarray(envs, dtype=int)
+        E = envs.size
+        contacts = np.asarray(contacts, dtype=bool).reshape(E, N, 4)
+        t0 = time.perf_counter()
+        with np.errstate(all="ignore"):
+            Hs, Hc, g = condense_blocks(self.mass, self.inertia_b, cfg, x0, xref, r, yaw, self.q, cfg.alpha)
+        self.build_times.append(time.perf_counter() - t0)
+        finite = np.isfinite(Hs).all((1, 2)) & np.isfinite(g).all(1)
+        shifted = np.concatenate([self.prev_u[envs, 1:], self.prev_u[envs, -1:]], axis=1) * contacts[..., None]
+        static = self._static(contacts)
+        warm = np.where(self.has_prev[envs, None, None, None], shifted, static)
+        flat = contacts.reshape(E, -1)
+        idxs = [(3 * np.flatnonzero(flat[e])[:, None] + np.arange(3)).reshape(-1) for e in range(E)]
+        todo = [e for e in range(E) if finite[e] and idxs[e].size]
+        U = np.zeros((E, N * NU))
+        ok = np.zeros(E, dtype=bool)
+        status = ["no stance foot in the horizon" if finite[e] else "non-finite QP data" for e in range(E)]
+        t1 = time.perf_counter()
+        for attempt in (0, 1):  # warm start, then one cold retry of the failures
+            if not todo:
+                break
+            batch = proxsuite.proxqp.dense.BatchQP(len(todo))
+            for e in todo:
+                idx = idxs[e]
+                nf = idx.size // 3
+                C, lo, hi = self._constraints(nf)
+                qp = batch.init_qp_in_place(3 * nf, 0, 5 * nf)
+                st = qp.settings
+                st.eps_abs, st.eps_rel, st.max_iter = cfg.eps_abs, 0.0, cfg.max_iter
+                st.eps_primal_inf = st.eps_dual_inf = cfg.eps_primal_inf
+                st.initial_guess = (proxsuite.proxqp.InitialGuess.WARM_START_WITH_PREVIOUS_RESULT if attempt == 0
+                                    else proxsuite.proxqp.InitialGuess.NO_INITIAL_GUESS)
+                sel = np.ix_(idx, idx)
+                qp.init(Hs[e][sel] + Hc[sel], g[e, idx], None, None, C, lo, hi)
+                if attempt == 0:
+                    qp.results.x[:] = np.clip(warm[e].reshape(-1)[idx], -cfg.mu * cfg.fz_max, cfg.fz_max)
+                    qp.results.z[:] = 0.0
+            _t = time.perf_counter()
+            proxsuite.proxqp.dense.solve_in_parallel(batch, self._threads())
+            self.parallel_times.append(time.perf_counter() - _t)
+            failed = []
+            for n, e in enumerate(todo):
+                res = batch.get(n).results
+                x = np.array(res.x)
+                nf = idxs[e].size // 3
+                C, lo, hi = self._constraints(nf)
+                viol = float(max(np.max(C @ x - hi, initial=0.0), np.max(lo - C @ x, initial=0.0))) \
+                    if np.isfinite(x).all() else np.inf
+                good = res.info.status == proxsuite.proxqp.QPSolverOutput.PROXQP_SOLVED and viol < 1.0
+                status[e] = str(res.info.status).split(".")[-1]
+                if good:
+                    ok[e] = True
+                    U[e, idxs[e]] = x
+                else:
+                    failed.append(e)
+            if attempt == 0:
+                self.retry_count[envs[failed]] += 1
+            todo = failed
+        self.solve_times.append(time.perf_counter() - t1)
+        self.last_status = status
+        forces = U.reshape(E, N, 4, 3)
+        bad = np.flatnonzero(~ok)
+        if bad.size:
+            forces[bad] = self._fallback(envs[bad], contacts[bad], shifted[bad], static[bad])
+        self.prev_u[envs] = forces
+        self.has_prev[envs] = True
+        return forces, ok
+
+    def _static(self, contacts: np.ndarray) -> np.ndarray:
+        n = contacts.sum(-1, keepdims=True).clip(1)
+        f = np.zeros(contacts.shape + (3,))
+        f[..., 2] = contacts * self.mass * GRAVITY / n
+        return f
+
+    def _fallback(self, envs, contacts, shifted, static) -> np.ndarray:
+        """Per env: previous solution shifted (if any and it carries > 30 % of the weight), else static."""
+        cfg = self.cfg
+        use_shift = self.has_prev[envs] & np.isfinite(shifted).all((1, 2, 3)) \
+            & (shifted[:, 0, :, 2].sum(-1) > 0.3 * self.mass * GRAVITY)
+        self.fail_count[envs] += 1
+        self.fallback_shift_count[envs[use_shift]] += 1
+        self.fallback_static_count[envs[~use_shift]] += 1
+        f = np.where(use_shift[:, None, None, None], np.nan_to_num(shifted), static)
+        c = contacts[..., None]
+        lo = c * np.array([-cfg.mu * cfg.fz_max, -cfg.mu * cfg.fz_max, cfg.fz_min])
+        hi = c * np.array([cfg.mu * cfg.fz_max, cfg.mu * cfg.fz_max, cfg.fz_max])
+        f = np.clip(f, lo, hi)
+        fz = f[..., 2:3]
+        f[..., :2] = np.clip(f[..., :2], -cfg.mu * fz, cfg.mu * fz)
+        return f

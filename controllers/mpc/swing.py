@@ -31,39 +31,48 @@ class SwingConfig:
     joint_kd: float = 0.5  #: extra joint damping on swing legs, applied every physics step [N·m·s/rad]
 
 
-def raibert_foothold(nominal_b: np.ndarray, base_pos_w: np.ndarray, yaw: float, v_w: np.ndarray,
-                     v_des_w: np.ndarray, yaw_rate_des: float, t_td: float, t_stance: float,
+def raibert_foothold(nominal_b, base_pos_w, yaw, v_w, v_des_w, yaw_rate_des, t_td, t_stance,
                      height: float, cfg: SwingConfig, ground_z: float = 0.0) -> np.ndarray:
-    """Foothold ``(3,)`` [m, world] for one leg; ``nominal_b (2,)`` foot point under the hip (yaw frame)."""
-    yaw_td = yaw + yaw_rate_des * t_td
+    """Footholds ``(..., 3)`` [m, world]; ``nominal_b (..., 2)`` foot point under the hip (yaw frame).
+
+    Broadcasts over leading axes (e.g. ``(B, 4)`` envs × legs): ``base_pos_w``, ``v_w``,
+    ``v_des_w (..., ≥2)`` [m, m/s, world], ``yaw``, ``yaw_rate_des``, ``t_td``, ``t_stance (...)``
+    [rad, rad/s, s, s].
+    """
+    nominal_b = np.asarray(nominal_b, dtype=float)
+    yaw_td = np.asarray(yaw, dtype=float) + np.asarray(yaw_rate_des, dtype=float) * t_td
     c, s = np.cos(yaw_td), np.sin(yaw_td)
-    hip = base_pos_w[:2] + v_des_w[:2] * t_td + np.array([c * nominal_b[0] - s * nominal_b[1],
-                                                          s * nominal_b[0] + c * nominal_b[1]])
-    v = v_w[:2]
-    centripetal = 0.5 * np.sqrt(height / GRAVITY) * np.array([v[1] * yaw_rate_des, -v[0] * yaw_rate_des])
-    off = v_des_w[:2] * t_stance / 2 + cfg.k_v * (v - v_des_w[:2]) + centripetal
-    n = np.linalg.norm(off)
-    if n > cfg.max_reach:
-        off *= cfg.max_reach / n
-    return np.array([hip[0] + off[0], hip[1] + off[1], ground_z])
+    v_des = np.asarray(v_des_w, dtype=float)[..., :2]
+    hip = np.asarray(base_pos_w, dtype=float)[..., :2] + v_des * np.asarray(t_td)[..., None] + np.stack(
+        [c * nominal_b[..., 0] - s * nominal_b[..., 1], s * nominal_b[..., 0] + c * nominal_b[..., 1]], -1)
+    v = np.asarray(v_w, dtype=float)[..., :2]
+    k = 0.5 * np.sqrt(height / GRAVITY) * np.asarray(yaw_rate_des, dtype=float)
+    centripetal = np.stack([v[..., 1] * k, -v[..., 0] * k], -1)
+    off = v_des * (np.asarray(t_stance)[..., None] / 2) + cfg.k_v * (v - v_des) + centripetal
+    n = np.linalg.norm(off, axis=-1, keepdims=True)
+    off = off * np.minimum(1.0, cfg.max_reach / np.maximum(n, 1e-12))
+    xy = hip + off
+    return np.concatenate([xy, np.full(xy.shape[:-1] + (1,), float(ground_z))], -1)
 
 
-def swing_point(p0: np.ndarray, pf: np.ndarray, s: float, duration: float, apex: float):
-    """Position and velocity ``(3,), (3,)`` at swing progress ``s ∈ [0, 1]`` of a ``duration`` s swing."""
-    s = min(max(s, 0.0), 1.0)
+def swing_point(p0, pf, s, duration, apex: float):
+    """Position and velocity ``(..., 3)`` at swing progress ``s (...) ∈ [0, 1]`` of ``duration (...)`` s swings.
+
+    ``p0``, ``pf (..., 3)``: lift-off and touch-down points [m, world]; broadcasts over leading axes.
+    """
+    p0, pf = np.asarray(p0, dtype=float), np.asarray(pf, dtype=float)
+    s = np.clip(np.asarray(s, dtype=float), 0.0, 1.0)[..., None]
+    duration = np.asarray(duration, dtype=float)[..., None]
     b = 3 * s * s - 2 * s ** 3  # cubic Bézier with doubled end points
     db = (6 * s - 6 * s * s) / duration
     pos = p0 + (pf - p0) * b
     vel = (pf - p0) * db
-    z_top = max(p0[2], pf[2]) + apex
-    if s < 0.5:
-        u = 2 * s
-        bz, dbz = 3 * u * u - 2 * u ** 3, (6 * u - 6 * u * u) * 2 / duration
-        pos[2] = p0[2] + (z_top - p0[2]) * bz
-        vel[2] = (z_top - p0[2]) * dbz
-    else:
-        u = 2 * s - 1
-        bz, dbz = 3 * u * u - 2 * u ** 3, (6 * u - 6 * u * u) * 2 / duration
-        pos[2] = z_top + (pf[2] - z_top) * bz
-        vel[2] = (pf[2] - z_top) * dbz
+    z_top = np.maximum(p0[..., 2:], pf[..., 2:]) + apex
+    up = s < 0.5
+    u = np.where(up, 2 * s, 2 * s - 1)
+    bz, dbz = 3 * u * u - 2 * u ** 3, (6 * u - 6 * u * u) * 2 / duration
+    z_from = np.where(up, p0[..., 2:], z_top)
+    z_to = np.where(up, z_top, pf[..., 2:])
+    pos[..., 2:] = z_from + (z_to - z_from) * bz
+    vel[..., 2:] = (z_to - z_from) * dbz
     return pos, vel
