@@ -2,7 +2,7 @@
 
 Offscreen rendering needs an OpenGL backend chosen *before* MuJoCo is imported, through
 ``MUJOCO_GL``: ``egl`` (GPU, or Mesa's EGL) or ``osmesa`` (pure CPU: Debian's ``libosmesa6``,
-~100 ms per 320×240 frame). ``.mp4`` needs ``imageio`` with ``imageio-ffmpeg``; without them the
+~100 ms per 320×240 frame); see :mod:`smoothturn.gl`. ``.mp4`` needs ``imageio`` with ``imageio-ffmpeg``; without them the
 video is written as a GIF (Pillow) next to the requested name.
 """
 from __future__ import annotations
@@ -15,16 +15,10 @@ from pathlib import Path
 
 import numpy as np
 
+from smoothturn.gl import GL_HINT, RenderError, no_gl_message  # noqa: F401 — GL_HINT, RenderError re-exported
 from smoothturn.sim import SimConfig
 
 from .runner import EpisodeBatch
-
-GL_HINT = ("set MUJOCO_GL=egl (GPU or Mesa EGL) or MUJOCO_GL=osmesa (CPU; Debian: apt-get install libosmesa6) "
-           "before running")
-
-
-class RenderError(RuntimeError):
-    """Rendering is not possible here (no display, no GL backend); the message says what to do."""
 
 
 def _goal_markers(scene, goals_w: np.ndarray, k: int) -> None:
@@ -111,9 +105,7 @@ def _record_video(batch: EpisodeBatch, path: Path, width: int, height: int, fps:
     try:
         renderer = mujoco.Renderer(model, height, width)
     except Exception as exc:  # noqa: BLE001 — ImportError, mujoco.FatalError, AttributeError from a missing lib
-        gl = os.environ.get("MUJOCO_GL", "") or "unset"
-        raise RenderError(f"no OpenGL backend for offscreen rendering (MUJOCO_GL={gl}: "
-                          f"{type(exc).__name__}: {exc}); {GL_HINT}") from None
+        raise RenderError(no_gl_message(exc)) from None
     cam = mujoco.MjvCamera()
     cam.type = mujoco.mjtCamera.mjCAMERA_FREE
     goals = batch.track.goals_w

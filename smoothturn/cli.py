@@ -27,6 +27,12 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
+    from smoothturn.gl import RenderError, import_mujoco
+    try:
+        import_mujoco()  # first: a MUJOCO_GL backend without its library breaks `import mujoco` itself
+    except RenderError as exc:
+        print(f"smoothturn: error: {exc}", file=sys.stderr)
+        return 2
     parser = build_parser()
     args = parser.parse_args(argv)
     try:

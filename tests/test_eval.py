@@ -3,6 +3,9 @@ import csv
 import importlib.metadata
 import json
 import math
+import os
+import subprocess
+import sys
 
 import numpy as np
 import pytest
@@ -10,8 +13,8 @@ import pytest
 from smoothturn import cli
 from smoothturn.controllers import Controller, Stand
 from smoothturn.controllers import base as ctrl_base
-from smoothturn.eval import (EvalError, default_controllers, evaluate, lower_bound_length, lower_bound_time, point_mass_time, run_cell,
-                             summarize)
+from smoothturn.eval import (EvalError, default_controllers, evaluate, lower_bound_length, lower_bound_time,
+                             point_mass_time, run_cell, summarize)
 from smoothturn.sim import MotorCommand, SimConfig
 from smoothturn.task import Thresholds
 from smoothturn.tracks import Track, paper_track
@@ -325,3 +328,31 @@ def test_play_video_or_clear_gl_message(tmp_path, monkeypatch):
     except RenderError as exc:
         pytest.skip(f"no GL backend here: {exc}")
     assert rec["outcome"] == "timeout" and (tmp_path / "b.gif").stat().st_size > 0
+
+
+def _run_python(code: str, tmp_path, **env) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, "-c", code], cwd=tmp_path, capture_output=True, text=True, timeout=300,
+                          env={**os.environ, **env})
+
+
+#: Makes OSMesa's library unloadable for PyOpenGL (as on a machine without Debian's libosmesa6).
+_NO_OSMESA = """
+import ctypes, ctypes.util
+_find, _init = ctypes.util.find_library, ctypes.CDLL.__init__
+ctypes.util.find_library = lambda name: None if "OSMesa" in name else _find(name)
+def _cdll(self, name, *a, **k):
+    if name and "OSMesa" in str(name):
+        raise OSError(f"{name}: cannot open shared object file: No such file or directory")
+    _init(self, name, *a, **k)
+ctypes.CDLL.__init__ = _cdll
+"""
+
+
+def test_osmesa_without_its_library_is_one_clear_line(tmp_path):
+    code = _NO_OSMESA + (f"import sys; from smoothturn.cli import main; sys.exit(main(['play', '--controller', "
+                         f"'stand', '--track', '60cw', '--video', {str(tmp_path / 'v.gif')!r}]))")
+    out = _run_python(code, tmp_path, MUJOCO_GL="osmesa")
+    assert out.returncode == 2, out.stderr
+    assert "no OpenGL backend" in out.stderr and "MUJOCO_GL=osmesa" in out.stderr
+    assert "apt-get install libosmesa6" in out.stderr and "Traceback" not in out.stderr
+
