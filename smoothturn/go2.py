@@ -157,6 +157,57 @@ def build_mj_spec():
     return spec
 
 
+def _rpy_matrix(rpy) -> np.ndarray:
+    """URDF ``rpy`` (fixed-axis roll, pitch, yaw [rad]) → rotation matrix ``Rz(y) Ry(p) Rx(r)``."""
+    r, p, y = rpy
+    cr, sr, cp, sp, cy, sy = np.cos(r), np.sin(r), np.cos(p), np.sin(p), np.cos(y), np.sin(y)
+    return np.array([[cy * cp, cy * sp * sr - sy * cr, cy * sp * cr + sy * sr],
+                     [sy * cp, sy * sp * sr + cy * cr, sy * sp * cr - cy * sr],
+                     [-sp, cp * sr, cp * cr]])
+
+
+def _urdf_origin(el) -> np.ndarray:
+    """4×4 transform of an ``<origin xyz rpy>`` child of ``el`` (identity when absent)."""
+    T = np.eye(4)
+    o = el.find("origin") if el is not None else None
+    if o is not None:
+        T[:3, :3] = _rpy_matrix([float(v) for v in o.get("rpy", "0 0 0").split()])
+        T[:3, 3] = [float(v) for v in o.get("xyz", "0 0 0").split()]
+    return T
+
+
+def mesh_visuals() -> list[tuple[str, Path, np.ndarray]]:
+    """The Go2's STL meshes, for display only: ``[(mujoco body name, stl path, 4×4 pose in that body)]``.
+
+    example-robot-data ships the visual meshes as ``.dae`` (MuJoCo reads STL/OBJ) and convex
+    ``collisions/*.stl``; these are the URDF's ``<collision>`` meshes, and for a link with a
+    ``<visual>`` but no ``<collision>`` (the front hips) ``collisions/<visual name>_convex.stl`` at
+    the visual's origin. Fixed-joint links (feet, rotors) are placed in the body MuJoCo fuses them
+    into (``fusestatic``). The physics model (:func:`build_mj_model`) has none of them.
+    """
+    root = ET.parse(urdf_path()).getroot()
+    parent_joint = {j.find("child").get("link"): j for j in root.iter("joint")}
+    meshes_dir = description_dir() / "collisions"
+    out = []
+    for link in root.iter("link"):
+        name = link.get("name")
+        items = [(c, Path(c.find("geometry/mesh").get("filename")).name) for c in link.findall("collision")
+                 if c.find("geometry/mesh") is not None]
+        if not items:
+            items = [(v, Path(v.find("geometry/mesh").get("filename")).stem + "_convex.stl")
+                     for v in link.findall("visual") if v.find("geometry/mesh") is not None]
+        if not items:
+            continue
+        body, T_body = name, np.eye(4)  # walk up fixed joints to the MuJoCo body this link is fused into
+        while body in parent_joint and parent_joint[body].get("type") == "fixed":
+            T_body = _urdf_origin(parent_joint[body]) @ T_body
+            body = parent_joint[body].find("parent").get("link")
+        for el, stl in items:
+            if (meshes_dir / stl).exists():
+                out.append((body, meshes_dir / stl, T_body @ _urdf_origin(el)))
+    return out
+
+
 def fall_site_names() -> tuple[str, ...]:
     corners = tuple(f"trunk_{sx:+d}{sy:+d}{sz:+d}" for sx in (1, -1) for sy in (1, -1) for sz in (1, -1))
     return corners + tuple(f"{leg}_knee" for leg in LEGS)

@@ -330,6 +330,42 @@ def test_play_video_or_clear_gl_message(tmp_path, monkeypatch):
     assert rec["outcome"] == "timeout" and (tmp_path / "b.gif").stat().st_size > 0
 
 
+def test_render_model_adds_display_only_and_steps_like_the_physics_model():
+    """The video's meshes, floor texture and lights change nothing the simulation computes."""
+    import mujoco
+    from smoothturn import go2
+    from smoothturn.eval.render import build_render_model
+    phys, vis = go2.build_mj_model(), build_render_model()
+    for attr in ("nq", "nv", "nu", "na", "nbody", "njnt", "nsensordata"):
+        assert getattr(vis, attr) == getattr(phys, attr), attr
+    for attr in ("body_mass", "body_inertia", "body_ipos", "body_pos", "dof_armature", "actuator_biasprm"):
+        np.testing.assert_array_equal(getattr(vis, attr), getattr(phys, attr), err_msg=attr)
+
+    def colliding(m):
+        return [(m.geom_type[i], m.geom_bodyid[i], *m.geom_size[i], *m.geom_pos[i], *m.geom_friction[i])
+                for i in range(m.ngeom) if m.geom_contype[i] or m.geom_conaffinity[i]]
+    assert colliding(vis) == colliding(phys)
+    meshes = [i for i in range(vis.ngeom) if vis.geom_type[i] == mujoco.mjtGeom.mjGEOM_MESH]
+    assert len(meshes) == len(go2.mesh_visuals()) >= 20  # trunk, 4 hips, thighs, calves (2 parts), feet
+    assert all(vis.geom_contype[i] == vis.geom_conaffinity[i] == 0 for i in meshes)
+    assert vis.mat_texid[vis.geom_matid[vis.geom("floor").id]].max() >= 0  # textured floor
+
+    rng = np.random.default_rng(0)
+    datas = [mujoco.MjData(m) for m in (phys, vis)]
+    for d in datas:
+        d.qpos[:] = go2.standing_qpos()
+    contacts = 0
+    for _ in range(300):  # 1.5 s on noisy PD targets (kp 25): foot contacts, sagging, a fall
+        ctrl = 25.0 * (go2.DEFAULT_JOINT_POS + 0.1 * rng.standard_normal(12))
+        for m, d in zip((phys, vis), datas):
+            d.ctrl[:] = ctrl
+            mujoco.mj_step(m, d)
+        contacts += datas[0].ncon
+        np.testing.assert_array_equal(datas[0].qpos, datas[1].qpos)
+    np.testing.assert_array_equal(datas[0].sensordata, datas[1].sensordata)
+    assert contacts > 0
+
+
 def _run_python(code: str, tmp_path, **env) -> subprocess.CompletedProcess:
     return subprocess.run([sys.executable, "-c", code], cwd=tmp_path, capture_output=True, text=True, timeout=300,
                           env={**os.environ, **env})
@@ -356,3 +392,26 @@ def test_osmesa_without_its_library_is_one_clear_line(tmp_path):
     assert "no OpenGL backend" in out.stderr and "MUJOCO_GL=osmesa" in out.stderr
     assert "apt-get install libosmesa6" in out.stderr and "Traceback" not in out.stderr
 
+
+def test_play_video_shows_robot_goals_and_floor(tmp_path):
+    """With MUJOCO_GL=osmesa (skipped where libosmesa6 is missing): frames of the textured scene."""
+    video = tmp_path / "v.gif"
+    code = ("from smoothturn.eval.render import play, RenderError\n"
+            "from smoothturn.tracks import paper_track\nfrom smoothturn.task import Thresholds\n"
+            "try:\n"
+            f"    play('stand', paper_track('60cw'), Thresholds.parse('{TH}'), time_limit=0.2, video={str(video)!r},"
+            " width=160, height=120, fps=10)\n"
+            "except RenderError as exc:\n    print('SKIP', exc)\n")
+    out = _run_python(code, tmp_path, MUJOCO_GL="osmesa")
+    assert out.returncode == 0, out.stderr
+    if out.stdout.startswith("SKIP"):
+        pytest.skip(out.stdout)
+    from PIL import Image
+    im = Image.open(video)
+    assert im.n_frames == 3 and im.size == (160, 120)
+    frame = np.asarray(im.convert("RGB"), dtype=float)
+    assert frame.std() > 15  # not a flat grey floor: checker, grid, robot
+    centre = frame[40:90, 55:105]
+    assert (centre.min(axis=2) > 170).sum() > 30  # the robot's light-grey shell at the centre of view
+    blue = (frame[..., 2] - frame[..., 0] > 60).sum()
+    assert blue > 20  # goal markers

@@ -76,3 +76,19 @@ def test_mass_matrix_agrees(models):
     Mp = pin.crba(pm, pd, go2.mj_to_pin_q(qpos))
     Mp = np.triu(Mp) + np.triu(Mp, 1).T
     np.testing.assert_allclose(Mp[6:, 6:], M[6:, 6:], atol=1e-8)
+
+
+def test_mesh_visuals_sit_on_their_links(models):
+    """The display meshes (render model only) are placed at their URDF links, fused fixed links included."""
+    m, d, pm, pd = models
+    q = random_qpos(np.random.default_rng(2), m)
+    d.qpos[:] = q
+    mujoco.mj_kinematics(m, d)
+    pin.framesForwardKinematics(pm, pd, go2.mj_to_pin_q(q))
+    vis = go2.mesh_visuals()
+    assert {b for b, _, _ in vis} == {m.body(i).name for i in range(1, m.nbody)}  # every body has a mesh
+    for leg in go2.LEGS:
+        (T,) = [T for b, p, T in vis if b == f"{leg}_calf" and p.name == "foot_convex.stl"]
+        bid = m.body(f"{leg}_calf").id
+        foot_w = d.xpos[bid] + d.xmat[bid].reshape(3, 3) @ T[:3, 3]
+        np.testing.assert_allclose(foot_w, pd.oMf[pm.getFrameId(f"{leg}_foot")].translation, atol=1e-9)
