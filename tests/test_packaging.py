@@ -28,7 +28,9 @@ def build_wheel(tmp_path: Path) -> Path:
 def test_wheel_contains_and_finds_the_shipped_policies(tmp_path):
     wheel = build_wheel(tmp_path)
     names = set(zipfile.ZipFile(wheel).namelist())
-    for policy in ("smoothturn", "baseline"):
+    shipped = sorted(d.name for d in (ROOT / "assets" / "policies").iterdir() if d.is_dir())
+    assert {"smoothturn", "baseline"} <= set(shipped)
+    for policy in shipped:  # a new policy folder needs its package-data entry in pyproject.toml
         for f in RUNTIME_FILES:
             assert f"smoothturn/assets/policies/{policy}/{f}" in names
     assert not [n for n in names if n.endswith("checkpoint.pt")]  # 4.5 MB each, training only
