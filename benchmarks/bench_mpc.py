@@ -1,8 +1,17 @@
-"""Convex-MPC benchmark: QP solve time, controller + simulation cost, top speed, turn rate, tracks.
+"""Convex-MPC benchmark: batched cost per env-second, QP solve time, top speed, turn rate, tracks.
 
-    /work/venv/bin/python benchmarks/bench_mpc.py            # speed, turn, timings (~1 min)
-    /work/venv/bin/python benchmarks/bench_mpc.py --tracks 32  # + SR on the four paper tracks
-    /work/venv/bin/python benchmarks/bench_mpc.py --straight 4  # + a 20 m straight track through the eval
+    python benchmarks/bench_mpc.py --batch        # cost per simulated env-second vs B (~3 min)
+    python benchmarks/bench_mpc.py                # speed, turn, timings (~1 min)
+    python benchmarks/bench_mpc.py --tracks 32    # + SR on the four paper tracks
+    python benchmarks/bench_mpc.py --straight 4   # + a 20 m straight track through the eval
+
+``--batch``: the batched ``mpc`` at B = 1, 16, 64, 256 envs (one ``EpisodeBatch`` of 60cw episodes,
+``--batch-seconds`` simulated seconds, all cores: physics threads and QP threads), beside the
+one-env :class:`UnbatchedMPCController` at B = 1 (one core, as the evaluation ran it per worker
+process) and the shipped SmoothTurn policy on the same envs; wall seconds per simulated
+env-second, and the ratios to the unbatched MPC and to the policy, all measured in this run. It
+also times the two parallel QP paths (``threads``: ``solve_no_gil`` on a thread pool; ``batchqp``:
+``BatchQP`` + ``solve_in_parallel``) at B = 64.
 
 Everything runs in one thread (the simulation with ``nthread=1``, proxsuite's OpenMP limited to one
 thread). Costs are CPU seconds of this process (``time.process_time``), so they stay meaningful on
@@ -60,8 +69,56 @@ def run_twist(vx: float, yaw_rate: float, seconds: float):
     return np.array(log), ctrl, fell, cpu, wall
 
 
+def cost_per_env_second(make_ctrl, B: int, seconds: float, nthread: int):
+    """Wall and CPU seconds per simulated env-second of ``B`` 60cw episodes run for ``seconds``."""
+    from smoothturn.eval.runner import EpisodeBatch
+    from smoothturn.task import Thresholds
+    from smoothturn.tracks import paper_track
+
+    ctrl = make_ctrl()
+    batch = EpisodeBatch(ctrl, paper_track("60cw"), Thresholds(0.2, math.pi / 6, 0.5, math.pi / 3), range(B), 0,
+                         seconds, SimConfig(), None, nthread)
+    w0, c0 = time.perf_counter(), time.process_time()
+    batch.run()
+    wall, cpu = time.perf_counter() - w0, time.process_time() - c0
+    sim = B * batch.time
+    falls = sum(r["outcome"] == "fall" for r in batch.records())
+    return wall / sim, cpu / sim, falls, ctrl
+
+
+def bench_batch(seconds: float, sizes=(1, 16, 64, 256)) -> dict:
+    import os
+
+    from smoothturn.controllers import make
+    from smoothturn.controllers.mpc import UnbatchedMPCController
+
+    cores = os.cpu_count() or 1
+    out = {"seconds": seconds, "cores": cores, "mpc": {}, "smoothturn": {}}
+    w_u, c_u, f_u, _ = cost_per_env_second(UnbatchedMPCController, 1, seconds, 1)
+    out["unbatched_mpc_B1"] = dict(wall=w_u, cpu=c_u, falls=f_u)
+    print(f"unbatched MPC, B = 1 (one core): {w_u:.4f} wall s / env-s ({c_u:.4f} CPU), falls {f_u}")
+    for B in sizes:
+        w, c, f, _ = cost_per_env_second(lambda: make("mpc"), B, seconds, cores)
+        ws, cs, fs, _ = cost_per_env_second(lambda: make("smoothturn"), B, seconds, cores)
+        out["mpc"][B] = dict(wall=w, cpu=c, falls=f)
+        out["smoothturn"][B] = dict(wall=ws, cpu=cs, falls=fs)
+        print(f"B = {B:3d}: batched MPC {w:.4f} wall s / env-s ({c:.4f} CPU; {w_u / w:5.1f}x faster than the "
+              f"unbatched MPC at B = 1), SmoothTurn {ws:.4f} ({w / ws:4.1f}x cheaper than the MPC); falls {f} / {fs}")
+    from smoothturn.controllers.mpc import MPCController, MPCControllerConfig
+    for backend in ("threads", "batchqp"):
+        w, c, f, ctrl = cost_per_env_second(lambda: MPCController(MPCControllerConfig(qp_backend=backend)), 64,
+                                            seconds, cores)
+        qp = float(np.sum(ctrl.mpc.solve_times))
+        out[f"qp_{backend}_B64"] = dict(wall=w, qp_wall_s=qp, ticks=len(ctrl.mpc.solve_times))
+        print(f"QP path {backend:8s}, B = 64: {w:.4f} wall s / env-s; QP solving {1e3 * qp / len(ctrl.mpc.solve_times):.1f} ms "
+              f"per MPC tick (all 64 envs)")
+    return out
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--batch", action="store_true", help="cost per env-second vs batch size (and nothing else)")
+    ap.add_argument("--batch-seconds", type=float, default=3.0, help="simulated seconds per --batch run")
     ap.add_argument("--speed", type=float, default=2.0, help="straight-trot reference speed [m/s]")
     ap.add_argument("--yaw-rate", type=float, default=2.5, help="turn-in-place reference [rad/s]")
     ap.add_argument("--tracks", type=int, default=0, help="episodes per paper track (0: skip)")
@@ -69,6 +126,11 @@ def main(argv=None) -> int:
     ap.add_argument("--json", action="store_true", help="print one JSON line at the end")
     args = ap.parse_args(argv)
     out = {}
+    if args.batch:
+        out["batch"] = bench_batch(args.batch_seconds)
+        if args.json:
+            print(json.dumps(out))
+        return 0
 
     log, c1, fell1, cpu1, wall1 = run_twist(args.speed, 0.0, 11.0)
     t, vx = log[:, 0], log[:, 1]
@@ -85,21 +147,19 @@ def main(argv=None) -> int:
     print(f"turn in place, ref {args.yaw_rate} rad/s: {'FELL' if fell2 else 'up'}; "
           f"mean yaw rate (last 3 s) {out['turn']['mean_yaw_rate_last3']:.2f} rad/s")
 
-    qp = np.array(c1.mpc.solve_cpu_times + c2.mpc.solve_cpu_times) * 1e3
-    qpw = np.array(c1.mpc.solve_times + c2.mpc.solve_times) * 1e3
-    build = np.array(c1.mpc.build_times + c2.mpc.build_times) * 1e3
-    build_cpu = np.array(c1.mpc.build_cpu_times + c2.mpc.build_cpu_times) * 1e3
+    qp = qpw = np.array(c1.mpc.solve_times + c2.mpc.solve_times) * 1e3  # B = 1: one QP per tick, this thread
+    build = build_cpu = np.array(c1.mpc.build_times + c2.mpc.build_times) * 1e3
     sim_s = float(t[-1] + t2[-1])
     cpu = cpu1 + cpu2
     out["qp"] = dict(n=int(qp.size), median_ms=float(np.median(qp)), p99_ms=float(np.percentile(qp, 99)),
                      wall_median_ms=float(np.median(qpw)), wall_p99_ms=float(np.percentile(qpw, 99)),
                      build_median_ms=float(np.median(build)), build_cpu_median_ms=float(np.median(build_cpu)),
-                     failures=int(c1.mpc.fail_count + c2.mpc.fail_count))
+                     failures=int(c1.mpc.fail_count.sum() + c2.mpc.fail_count.sum()))
     out["cost"] = dict(cpu_s_per_sim_s=cpu / sim_s, realtime_factor_cpu=sim_s / cpu,
                        realtime_factor_wall=sim_s / (wall1 + wall2))
-    print(f"QP (proxsuite dense, stance forces only: 3 per stance foot-step, 4 pyramid rows each + box; thread CPU): median {out['qp']['median_ms']:.3f} ms, "
+    print(f"QP (proxsuite dense, stance forces only: 3 per stance foot-step, 4 pyramid rows + 1 normal-force row each; wall, one thread): median {out['qp']['median_ms']:.3f} ms, "
           f"p99 {out['qp']['p99_ms']:.3f} ms over {qp.size} solves (wall median {out['qp']['wall_median_ms']:.3f}, "
-          f"p99 {out['qp']['wall_p99_ms']:.3f}); CasADi H,g {out['qp']['build_cpu_median_ms']:.3f} ms CPU ({out['qp']['build_median_ms']:.3f} wall); "
+          f"p99 {out['qp']['wall_p99_ms']:.3f}); numpy condensing {out['qp']['build_cpu_median_ms']:.3f} ms CPU ({out['qp']['build_median_ms']:.3f} wall); "
           f"fallbacks {out['qp']['failures']}")
     print(f"controller + simulation: {out['cost']['cpu_s_per_sim_s']:.3f} CPU s per simulated s "
           f"= {out['cost']['realtime_factor_cpu']:.2f}x real time (wall: {out['cost']['realtime_factor_wall']:.2f}x)")

@@ -39,6 +39,8 @@ from .metrics import lower_bound_time, summarize
 MAX_BATCH = 512
 #: Trajectories kept per cell for the plots (the first episodes).
 NUM_TRAJECTORIES = 8
+#: Environment variable that caps the threads a controller may start (set to 1 in worker processes).
+THREADS_ENV = "SMOOTHTURN_THREADS"
 #: Bump when a cell's stored content changes meaning, so old cells are not reused.
 CELL_FORMAT = 1
 _STAND_KP, _STAND_KD = 60.0, 3.0
@@ -296,6 +298,23 @@ class CellResult:
 _WORKER_CONTROLLERS: dict[str, Controller] = {}
 
 
+def _single_thread_worker() -> None:
+    """Pool initializer: one thread per worker process (torch, OpenMP, the controllers' QP pools)."""
+    os.environ["OMP_NUM_THREADS"] = "1"
+    os.environ[THREADS_ENV] = "1"
+    try:
+        import torch
+        torch.set_num_threads(1)
+    except ImportError:
+        pass
+
+
+def _worker_cell(args):
+    """Pool task: one whole cell in this (single-threaded) process; returns ``(plan index, CellResult)``."""
+    n, spec, track, thresholds, episodes, seed, time_limit, sim_config, rand = args
+    return n, run_cell(spec, track, thresholds, episodes, seed, time_limit, sim_config, rand, jobs=1)
+
+
 def _worker_episode(args):
     """Pool task: one unbatched episode in this process (its controller built once per spec)."""
     spec, track, thresholds, episode, seed, time_limit, sim_config, rand, keep_traj = args
@@ -506,8 +525,10 @@ def evaluate(controllers=None, tracks=None, thresholds=None, episodes: int | Non
             each controller's :func:`default_episodes` (256 for the policies, 64 for the MPCs).
         out_dir: where results, per-episode records and plots go (``None`` = keep in memory). Finished
             cells found there with the same settings are reused, not rerun.
-        jobs: cores (physics threads for batched controllers, worker processes for unbatched ones);
-            ``None`` = all.
+        jobs: cores; ``None`` = all. With more than one cell to run (and controllers given as specs),
+            cells run in ``jobs`` single-threaded worker processes; one cell alone uses ``jobs``
+            physics threads (batched controllers) or worker processes (unbatched ones). The numbers
+            do not depend on it (episode seeding).
         time_limit: episode limit [s]; sim_config: physics (its ``dt``; decimation follows each controller).
         plots: write PNG plots to ``out_dir/plots`` at the end.
     Returns:
@@ -557,31 +578,61 @@ def evaluate(controllers=None, tracks=None, thresholds=None, episodes: int | Non
     from .report import write_plots, write_reports
     bar = _CostProgress([(_controller_key(c), n_episodes[_controller_key(c)]) for _, c, _ in plan],
                         {k: _prior_seconds_per_episode(p, time_limit) for k, p in probes.items()}, progress)
+    todo = []  # (plan index, key, cell dir) of the cells to run
+    slots: list[CellResult | None] = [None] * len(plan)
+    for n, (th, c, t) in enumerate(plan):
+        key = cell_key(c, t, th, n_episodes[_controller_key(c)], seed, time_limit, sim_config, rand)
+        cell_dir = out / "cells" / _cell_dirname(key) if out is not None else None
+        cell = _load_cell(cell_dir, key) if cell_dir is not None else None
+        if cell is None:
+            todo.append((n, key, cell_dir))
+        else:
+            slots[n] = cell
+
+    def finished(n: int, cell: CellResult | None, key=None, cell_dir=None) -> None:
+        th, c, t = plan[n]
+        ck = _controller_key(c)
+        if cell is None:  # reused from disk
+            bar.cell_done(ck, n_episodes[ck], None)
+        else:
+            bar.cell_done(ck, n_episodes[ck], cell.row["wall_s"])
+            cell.row["cell"] = cell_dir.name if cell_dir is not None else None
+            if cell_dir is not None:
+                _save_cell(cell_dir, key, cell)
+            slots[n] = cell
+        results.cells = [x for x in slots if x is not None]
+        if out is not None:
+            write_reports(results, out)
+
     pool = None
     try:
-        for th, c, t in plan:
-            episodes = n_episodes[_controller_key(c)]
-            key = cell_key(c, t, th, episodes, seed, time_limit, sim_config, rand)
-            cell_dir = out / "cells" / _cell_dirname(key) if out is not None else None
-            cell = _load_cell(cell_dir, key) if cell_dir is not None else None
-            ck = _controller_key(c)
-            if cell is None:
+        for n, cell in enumerate(slots):
+            if cell is not None:
+                finished(n, None)
+        cell_pool = jobs > 1 and len(todo) > 1 and all(isinstance(plan[n][1], str) for n, _, _ in todo)
+        if cell_pool:
+            # Whole cells in `jobs` single-threaded worker processes: the controllers' Python work
+            # (MPC setup, policy inference, bookkeeping) then runs on every core, not just the
+            # physics and the QPs. Episode seeding makes the numbers the same as in one process.
+            pool = mp.get_context("spawn").Pool(min(jobs, len(todo)), initializer=_single_thread_worker)
+            tasks = [(n, plan[n][1], plan[n][2], plan[n][0], n_episodes[plan[n][1]], seed, time_limit,
+                      sim_config, rand) for n, _, _ in todo]
+            where = {n: (key, d) for n, key, d in todo}
+            bar.set_description(f"{len(todo)} cells on {min(jobs, len(todo))} processes")
+            for n, cell in pool.imap_unordered(_worker_cell, tasks):
+                finished(n, cell, *where[n])
+        else:
+            for n, key, cell_dir in todo:
+                th, c, t = plan[n]
+                ck = _controller_key(c)
+                episodes = n_episodes[ck]
                 bar.set_description(f"{ck} {t.name} {thresholds_slug(th)}")
-                ctrl_spec = c
                 use_pool = isinstance(c, str) and not probes[c].batched and jobs > 1 and episodes > 1
                 if use_pool and pool is None:
                     pool = mp.get_context("spawn").Pool(min(jobs, episodes))
-                cell = run_cell(ctrl_spec, t, th, episodes, seed, time_limit, sim_config, rand, jobs,
-                                pool if use_pool else None, on_episodes=lambda n, ck=ck: bar.episodes(ck, n))
-                bar.cell_done(ck, episodes, cell.row["wall_s"])
-                cell.row["cell"] = cell_dir.name if cell_dir is not None else None
-                if cell_dir is not None:
-                    _save_cell(cell_dir, key, cell)
-            else:
-                bar.cell_done(ck, episodes, None)
-            results.cells.append(cell)
-            if out is not None:
-                write_reports(results, out)
+                cell = run_cell(c, t, th, episodes, seed, time_limit, sim_config, rand, jobs,
+                                pool if use_pool else None, on_episodes=lambda k, ck=ck: bar.episodes(ck, k))
+                finished(n, cell, key, cell_dir)
     finally:
         bar.close()
         if pool is not None:

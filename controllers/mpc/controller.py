@@ -84,8 +84,11 @@ class MPCControllerConfig:
     #: ground the legs barely rotate with the trunk, so the full composite inertia (fraction 1)
     #: overestimates the roll inertia ~7× and the MPC's roll loop oscillates at its own rate.
     leg_inertia_fraction: float = 0.3
-    #: OpenMP threads for the batched QP solve (``proxsuite.proxqp.dense.solve_in_parallel``); 0: all cores
+    #: threads for the QPs of one MPC tick; 0: all cores
     qp_threads: int = 0
+    #: how the QPs of one tick are solved in parallel (:class:`.srb.BatchedConvexMPC`): ``"threads"``
+    #: (``solve_no_gil`` on a thread pool) or ``"batchqp"`` (``BatchQP`` + ``solve_in_parallel``)
+    qp_backend: str = "threads"
 
 
 
@@ -141,7 +144,7 @@ class MPCController(Controller):
         pin.framesForwardKinematics(model, data, q0)
         self.nominal_feet_b = np.array([data.oMf[model.getFrameId(n)].translation[:2] - q0[:2]
                                         for n in go2.FOOT_NAMES])
-        self.mpc = BatchedConvexMPC(self.mass, self.inertia_b, cfg.mpc, threads=cfg.qp_threads)
+        self.mpc = BatchedConvexMPC(self.mass, self.inertia_b, cfg.mpc, threads=cfg.qp_threads, backend=cfg.qp_backend)
         self.gait = GaitScheduler(cfg.gait)
         self._shared_planner = planner
         self.planners: list = []

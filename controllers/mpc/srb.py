@@ -407,8 +407,16 @@ class BatchedConvexMPC:
     ``fz_min ≤ f_z ≤ fz_max``) except that the normal-force bounds are rows of the inequality
     matrix instead of box bounds, because QPs built in place in a ``proxsuite.proxqp.dense.BatchQP``
     have no box constraints (the tangential box bounds ``|f_x|, |f_y| ≤ μ fz_max`` are implied by the
-    pyramid and ``f_z ≤ fz_max``). All the envs' QPs of one tick go to
-    ``proxsuite.proxqp.dense.solve_in_parallel`` with ``threads`` OpenMP threads (0: all cores).
+    pyramid and ``f_z ≤ fz_max``). The envs' QPs of one tick are solved in parallel by ``threads``
+    threads (0: all cores), with one of two proxsuite paths (``backend``):
+
+    * ``"threads"`` (default): ``proxsuite.proxqp.dense.solve_no_gil`` on a thread pool, each thread
+      setting up and solving its share of the QPs without holding the GIL;
+    * ``"batchqp"``: the QPs built in place in a ``proxsuite.proxqp.dense.BatchQP`` and solved by
+      ``solve_in_parallel``. Its ``init`` (preconditioning, in the calling thread) is serial, and on
+      the recorded track QPs that made it ~2× slower per tick than ``"threads"``
+      (``benchmarks/bench_mpc.py`` prints both).
+
     Each env's primal is warm-started with its own previous solution shifted by one step.
 
     Failures stay per env: an env whose QP data are non-finite, whose solve does not report
@@ -417,7 +425,12 @@ class BatchedConvexMPC:
     else the static stance), counted in that env's ``fail_count`` / ``fallback_*_count``.
     """
 
-    def __init__(self, mass: float, inertia_b: np.ndarray, cfg: MPCConfig = MPCConfig(), threads: int = 0):
+    def __init__(self, mass: float, inertia_b: np.ndarray, cfg: MPCConfig = MPCConfig(), threads: int = 0,
+                 backend: str = "threads"):
+        if backend not in ("threads", "batchqp"):
+            raise ValueError(f"unknown QP backend {backend!r}; expected 'threads' or 'batchqp'")
+        self.backend = backend
+        self._pool, self._pool_size = None, 0
         self.cfg = cfg
         self.mass = float(mass)
         self.inertia_b = np.asarray(inertia_b, dtype=float)
@@ -428,7 +441,6 @@ class BatchedConvexMPC:
         self.last_status: list[str] = []
         self.solve_times: list[float] = []  #: wall seconds per batched solve (all envs of a tick)
         self.build_times: list[float] = []  #: wall seconds per batched condensing
-        self.parallel_times: list[float] = []  #: wall seconds inside solve_in_parallel
 
     def resize(self, num_envs: int) -> None:
         """Allocate per-env memory for ``num_envs`` envs (clears it)."""
@@ -447,8 +459,12 @@ class BatchedConvexMPC:
         self.has_prev[ids] = False
 
     def _threads(self) -> int:
+        """``threads``, or all cores when 0; capped by ``$SMOOTHTURN_THREADS`` (the evaluation's
+        single-threaded worker processes set it to 1)."""
         import os
-        return self.threads if self.threads > 0 else (os.cpu_count() or 1)
+        n = self.threads if self.threads > 0 else (os.cpu_count() or 1)
+        cap = os.environ.get("SMOOTHTURN_THREADS", "")
+        return max(1, min(n, int(cap))) if cap.isdigit() else n
 
     @functools.lru_cache(maxsize=64)
     def _constraints(self, nf: int):
@@ -490,36 +506,20 @@ class BatchedConvexMPC:
         for attempt in (0, 1):  # warm start, then one cold retry of the failures
             if not todo:
                 break
-            batch = proxsuite.proxqp.dense.BatchQP(len(todo))
+            jobs = []
             for e in todo:
                 idx = idxs[e]
-                nf = idx.size // 3
-                C, lo, hi = self._constraints(nf)
-                qp = batch.init_qp_in_place(3 * nf, 0, 5 * nf)
-                st = qp.settings
-                st.eps_abs, st.eps_rel, st.max_iter = cfg.eps_abs, 0.0, cfg.max_iter
-                st.eps_primal_inf = st.eps_dual_inf = cfg.eps_primal_inf
-                st.initial_guess = (proxsuite.proxqp.InitialGuess.WARM_START_WITH_PREVIOUS_RESULT if attempt == 0
-                                    else proxsuite.proxqp.InitialGuess.NO_INITIAL_GUESS)
                 sel = np.ix_(idx, idx)
-                qp.init(Hs[e][sel] + Hc[sel], g[e, idx], None, None, C, lo, hi)
-                if attempt == 0:
-                    qp.results.x[:] = np.clip(warm[e].reshape(-1)[idx], -cfg.mu * cfg.fz_max, cfg.fz_max)
-                    qp.results.z[:] = 0.0
-            _t = time.perf_counter()
-            proxsuite.proxqp.dense.solve_in_parallel(batch, self._threads())
-            self.parallel_times.append(time.perf_counter() - _t)
+                x_ws = np.clip(warm[e].reshape(-1)[idx], -cfg.mu * cfg.fz_max, cfg.fz_max) if attempt == 0 else None
+                jobs.append((Hs[e][sel] + Hc[sel], g[e, idx], idx.size // 3, x_ws))
+            solved = self._solve_many(jobs)
             failed = []
-            for n, e in enumerate(todo):
-                res = batch.get(n).results
-                x = np.array(res.x)
-                nf = idxs[e].size // 3
-                C, lo, hi = self._constraints(nf)
+            for e, (x, st) in zip(todo, solved):
+                C, lo, hi = self._constraints(idxs[e].size // 3)
                 viol = float(max(np.max(C @ x - hi, initial=0.0), np.max(lo - C @ x, initial=0.0))) \
                     if np.isfinite(x).all() else np.inf
-                good = res.info.status == proxsuite.proxqp.QPSolverOutput.PROXQP_SOLVED and viol < 1.0
-                status[e] = str(res.info.status).split(".")[-1]
-                if good:
+                status[e] = str(st).split(".")[-1]
+                if st == proxsuite.proxqp.QPSolverOutput.PROXQP_SOLVED and viol < 1.0:
                     ok[e] = True
                     U[e, idxs[e]] = x
                 else:
@@ -536,6 +536,56 @@ class BatchedConvexMPC:
         self.prev_u[envs] = forces
         self.has_prev[envs] = True
         return forces, ok
+
+    def _solve_many(self, jobs) -> list:
+        """Solve QPs ``(H, g, nf, x_warm or None)``; returns ``(x, status)`` per QP, in order."""
+        if self.backend == "batchqp":
+            return self._solve_batchqp(jobs)
+        n = min(self._threads(), len(jobs))
+        if n <= 1:
+            return self._solve_chunk(jobs)
+        if self._pool is None or self._pool_size != n:
+            from concurrent.futures import ThreadPoolExecutor
+            if self._pool is not None:
+                self._pool.shutdown()
+            self._pool, self._pool_size = ThreadPoolExecutor(n, thread_name_prefix="mpc-qp"), n
+        parts = list(self._pool.map(self._solve_chunk, [jobs[i::n] for i in range(n)]))
+        out = [None] * len(jobs)
+        for i, part in enumerate(parts):
+            out[i::n] = part
+        return out
+
+    def _solve_chunk(self, jobs) -> list:
+        """One thread's share: ``proxsuite.proxqp.dense.solve_no_gil`` (setup and solve without the GIL)."""
+        cfg = self.cfg
+        IG = proxsuite.proxqp.InitialGuess
+        out = []
+        for H, g, nf, x_ws in jobs:
+            C, lo, hi = self._constraints(nf)
+            res = proxsuite.proxqp.dense.solve_no_gil(
+                H, g, None, None, C, lo, hi, x_ws, None, None, eps_abs=cfg.eps_abs, eps_rel=0.0,
+                max_iter=cfg.max_iter, initial_guess=IG.WARM_START if x_ws is not None else IG.NO_INITIAL_GUESS)
+            out.append((np.array(res.x), res.info.status))
+        return out
+
+    def _solve_batchqp(self, jobs) -> list:
+        """The same QPs built in place in a ``BatchQP`` and solved by ``solve_in_parallel`` (OpenMP)."""
+        cfg = self.cfg
+        IG = proxsuite.proxqp.InitialGuess
+        batch = proxsuite.proxqp.dense.BatchQP(len(jobs))
+        for H, g, nf, x_ws in jobs:
+            C, lo, hi = self._constraints(nf)
+            qp = batch.init_qp_in_place(3 * nf, 0, 5 * nf)
+            st = qp.settings
+            st.eps_abs, st.eps_rel, st.max_iter = cfg.eps_abs, 0.0, cfg.max_iter
+            st.eps_primal_inf = st.eps_dual_inf = cfg.eps_primal_inf
+            st.initial_guess = IG.WARM_START_WITH_PREVIOUS_RESULT if x_ws is not None else IG.NO_INITIAL_GUESS
+            qp.init(H, g, None, None, C, lo, hi)
+            if x_ws is not None:
+                qp.results.x[:] = x_ws
+                qp.results.z[:] = 0.0
+        proxsuite.proxqp.dense.solve_in_parallel(batch, self._threads())
+        return [(np.array(batch.get(i).results.x), batch.get(i).results.info.status) for i in range(len(jobs))]
 
     def _static(self, contacts: np.ndarray) -> np.ndarray:
         n = contacts.sum(-1, keepdims=True).clip(1)
