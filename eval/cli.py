@@ -79,7 +79,7 @@ def add_cli(subparsers) -> None:
     p.add_argument("--threshold", action="append", metavar="XY,YAW_DEG,XY_STOP,YAW_STOP_DEG", default=[],
                    help="reach thresholds, inf allowed (repeatable; default: the paper's four settings)")
     p.add_argument("--episodes", type=int, default=None,
-                   help="episodes per cell (default: 256 for batched controllers, 16 for unbatched ones such as the MPC)")
+                   help="episodes per cell (default: each controller's default_episodes: 256 for the policies, 64 for the MPCs)")
     p.add_argument("--seed", type=int, default=0, help="episode i is randomized from (seed, i) alone")
     p.add_argument("--out", default="eval_out", metavar="DIR", help="output directory")
     p.add_argument("--jobs", type=int, default=None, help="cores to use (default: all)")

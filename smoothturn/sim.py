@@ -128,20 +128,28 @@ class RobotState:
         return RobotState(**{f.name: getattr(self, f.name)[idx] for f in fields(self)})
 
 
+def cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """``a × b`` over the last axis (broadcasting); the same values as ``np.cross``, 2× faster on
+    the small batches of a control step."""
+    a0, a1, a2 = a[..., 0], a[..., 1], a[..., 2]
+    b0, b1, b2 = b[..., 0], b[..., 1], b[..., 2]
+    return np.stack([a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0], -1)
+
+
 def quat_rotate(quat_wxyz: np.ndarray, v: np.ndarray) -> np.ndarray:
     """Rotate ``v (B,3)`` by unit quaternions ``(B,4)`` (w, x, y, z): body → world."""
     w = quat_wxyz[:, :1]
     u = quat_wxyz[:, 1:]
-    t = 2.0 * np.cross(u, v)
-    return v + w * t + np.cross(u, t)
+    t = 2.0 * cross(u, v)
+    return v + w * t + cross(u, t)
 
 
 def quat_rotate_inverse(quat_wxyz: np.ndarray, v: np.ndarray) -> np.ndarray:
     """Rotate ``v (B,3)`` by the inverse of ``quat_wxyz (B,4)``: world → body."""
     w = quat_wxyz[:, :1]
     u = -quat_wxyz[:, 1:]
-    t = 2.0 * np.cross(u, v)
-    return v + w * t + np.cross(u, t)
+    t = 2.0 * cross(u, v)
+    return v + w * t + cross(u, t)
 
 
 def yaw_to_quat(yaw: np.ndarray) -> np.ndarray:

@@ -312,6 +312,23 @@ def test_unbatched_controller_over_worker_processes():
     assert res.runs[0]["timeout_rate"] == 1.0
 
 
+@pytest.mark.slow
+def test_cells_in_worker_processes_give_the_in_process_numbers(tmp_path):
+    """Several cells with --jobs 2 run in worker processes; every row and record (but the wall time)
+    equals the one-process run, and all cells land on disk and in the report."""
+    kw = dict(episodes=3, time_limit=0.4, progress=False, plots=False)
+    tracks, ths = ["60cw", "90ccw"], [TH, "0.5,60,0.5,60"]
+    pooled = evaluate(["smoothturn", "stand"], tracks, ths, jobs=2, out_dir=tmp_path / "a", **kw)
+    single = evaluate(["smoothturn", "stand"], tracks, ths, jobs=1, **kw)
+
+    def strip(row):
+        return {k: v for k, v in row.items() if k not in ("wall_s", "cell")}
+    assert [strip(r) for r in pooled.runs] == [strip(r) for r in single.runs]  # same order: the plan's
+    assert [c.records for c in pooled.cells] == [c.records for c in single.cells]
+    assert len(list((tmp_path / "a" / "cells").glob("*/cell.json"))) == 8
+    assert len(json.loads((tmp_path / "a" / "results.json").read_text())["runs"]) == 8
+
+
 def test_play_video_or_clear_gl_message(tmp_path, monkeypatch):
     import mujoco
     from smoothturn.eval.render import RenderError, play

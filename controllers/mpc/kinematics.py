@@ -25,6 +25,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from smoothturn import go2
+from smoothturn.sim import cross
 
 GRAVITY = 9.81
 
@@ -35,13 +36,6 @@ def _skew(v: np.ndarray) -> np.ndarray:
     return np.stack([np.stack([z, -v[..., 2], v[..., 1]], -1),
                      np.stack([v[..., 2], z, -v[..., 0]], -1),
                      np.stack([-v[..., 1], v[..., 0], z], -1)], -2)
-
-
-def cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """``a × b`` over the last axis (broadcasting); 2× faster than ``np.cross`` on small batches."""
-    a0, a1, a2 = a[..., 0], a[..., 1], a[..., 2]
-    b0, b1, b2 = b[..., 0], b[..., 1], b[..., 2]
-    return np.stack([a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0], -1)
 
 
 def quat_wxyz_to_matrix(quat: np.ndarray) -> np.ndarray:

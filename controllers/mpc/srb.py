@@ -83,6 +83,10 @@ class MPCConfig:
     #: feasible solve is not declared infeasible (the QP is always feasible: f = 0)
     eps_primal_inf: float = 1e-9
     max_iter: int = 200
+    #: proxsuite's Ruiz preconditioning of each QP (batched MPC). Off: on 320 recorded 90ccw track QPs
+    #: it changed neither the iterations (5.2 mean) nor the solutions (first-step forces within
+    #: 1 mN) and cost 28 % of the solve time (0.42 → 0.30 ms per QP, one thread).
+    precondition: bool = False
 
 
 def _skew(v):
@@ -492,7 +496,8 @@ class BatchedConvexMPC:
         with np.errstate(all="ignore"):
             Hs, Hc, g = condense_blocks(self.mass, self.inertia_b, cfg, x0, xref, r, yaw, self.q, cfg.alpha)
         self.build_times.append(time.perf_counter() - t0)
-        finite = np.isfinite(Hs).all((1, 2)) & np.isfinite(g).all(1)
+        finite = (np.isfinite(x0).all(1) & np.isfinite(xref).all((1, 2)) & np.isfinite(r).all((1, 2))
+                  & np.isfinite(yaw).all(1) & np.isfinite(g).all(1))  # H is finite iff its inputs are
         shifted = np.concatenate([self.prev_u[envs, 1:], self.prev_u[envs, -1:]], axis=1) * contacts[..., None]
         static = self._static(contacts)
         warm = np.where(self.has_prev[envs, None, None, None], shifted, static)
@@ -564,7 +569,8 @@ class BatchedConvexMPC:
             C, lo, hi = self._constraints(nf)
             res = proxsuite.proxqp.dense.solve_no_gil(
                 H, g, None, None, C, lo, hi, x_ws, None, None, eps_abs=cfg.eps_abs, eps_rel=0.0,
-                max_iter=cfg.max_iter, initial_guess=IG.WARM_START if x_ws is not None else IG.NO_INITIAL_GUESS)
+                max_iter=cfg.max_iter, initial_guess=IG.WARM_START if x_ws is not None else IG.NO_INITIAL_GUESS,
+                compute_preconditioner=cfg.precondition)
             out.append((np.array(res.x), res.info.status))
         return out
 
@@ -580,7 +586,7 @@ class BatchedConvexMPC:
             st.eps_abs, st.eps_rel, st.max_iter = cfg.eps_abs, 0.0, cfg.max_iter
             st.eps_primal_inf = st.eps_dual_inf = cfg.eps_primal_inf
             st.initial_guess = IG.WARM_START_WITH_PREVIOUS_RESULT if x_ws is not None else IG.NO_INITIAL_GUESS
-            qp.init(H, g, None, None, C, lo, hi)
+            qp.init(H, g, None, None, C, lo, hi, compute_preconditioner=cfg.precondition)
             if x_ws is not None:
                 qp.results.x[:] = x_ws
                 qp.results.z[:] = 0.0
