@@ -676,6 +676,7 @@ class _CostProgress:
         self.next_cell = 0
         self.done_work = 0.0  # estimated seconds of the finished cells, at the rates then known
         self.cell_work = 0.0  # bar advance inside the running cell
+        self.cell_episodes = 0  # and its episodes reported so far
         self.episodes_done = 0
         self.episodes_total = sum(e for _, e in self.cells)
         self.bar = tqdm(total=self._total(), unit="s", disable=not enabled, dynamic_ncols=True,
@@ -696,6 +697,7 @@ class _CostProgress:
         """``n`` episodes of the running cell (controller ``key``) finished."""
         step = n * self.rate[key]
         self.cell_work += step
+        self.cell_episodes += n
         self.episodes_done += n
         self.bar.update(step)
         self._postfix()
@@ -706,11 +708,11 @@ class _CostProgress:
             self._wall[key] = self._wall.get(key, 0.0) + float(wall_s)
             self._eps[key] = self._eps.get(key, 0) + episodes
             self.rate[key] = max(self._wall[key], 1e-6) / self._eps[key]
-        if wall_s is None:
-            self.episodes_done += episodes
+        self.episodes_done += episodes - self.cell_episodes  # those not reported through episodes()
         self.done_work += episodes * self.rate[key]
         self.next_cell += 1
         self.cell_work = 0.0
+        self.cell_episodes = 0
         self.bar.total = self._total()
         self.bar.n = self.done_work
         self._postfix()

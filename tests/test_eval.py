@@ -432,3 +432,20 @@ def test_play_video_shows_robot_goals_and_floor(tmp_path):
     assert (centre.min(axis=2) > 170).sum() > 30  # the robot's light-grey shell at the centre of view
     blue = (frame[..., 2] - frame[..., 0] > 60).sum()
     assert blue > 20  # goal markers
+
+
+def test_progress_estimate_weights_episodes_by_measured_controller_cost():
+    """The bar's total is the estimated wall seconds: measured rate per controller once known."""
+    from smoothturn.eval.runner import _CostProgress
+    bar = _CostProgress([("mpc", 64), ("policy", 256), ("mpc", 64), ("policy", 256)],
+                        {"mpc": 1.0, "policy": 1.0}, enabled=False)
+    assert bar.bar.total == pytest.approx(640.0)  # priors alike: episodes count alike
+    bar.cell_done("mpc", 64, 16.0)  # 0.25 s per MPC episode
+    bar.episodes("policy", 256)
+    bar.cell_done("policy", 256, 2.56)  # 0.01 s per policy episode
+    assert bar.rate == {"mpc": 0.25, "policy": 0.01}
+    assert bar.bar.total == pytest.approx(16.0 + 2.56 + 16.0 + 2.56)  # remaining cells at measured rates
+    assert bar.bar.n == pytest.approx(18.56)
+    bar.cell_done("mpc", 64, None)  # reused from disk
+    assert bar.episodes_done == 64 + 256 + 64 and bar.next_cell == 3
+    bar.close()
