@@ -424,14 +424,18 @@ class LookaheadPlanner:
             raise RuntimeError("call reset(goals_w, state_w) before using the planner")
         return self.trajectory
 
-    def tracking_error(self, t: float, state_w) -> tuple[float, float]:
-        """(planar position error m, |yaw error| rad) of ``state_w`` (6,) against the reference."""
-        ref = self._require_plan().at_time(t)
+    def tracking_error(self, t: float, state_w, ref_now: Reference | None = None) -> tuple[float, float]:
+        """(planar position error m, |yaw error| rad) of ``state_w`` (6,) against the reference at ``t``
+        (``ref_now``: that reference when the caller has already sampled it)."""
+        ref = self._require_plan().at_time(t) if ref_now is None else ref_now
         state = _check_state(state_w)
-        return (float(np.linalg.norm(state[:2] - ref.pos[:2])), abs(float(_wrap(state[2] - ref.pos[2]))))
+        dx, dy = state[0] - ref.pos[0], state[1] - ref.pos[1]
+        return (math.hypot(dx, dy), abs(float(_wrap(state[2] - ref.pos[2]))))
 
-    def update(self, t: float, state_w, goal_index: int) -> None:
-        """Replan if the goal index changed or the tracking error grew past the bounds."""
+    def update(self, t: float, state_w, goal_index: int, ref_now: Reference | None = None) -> bool:
+        """Replan if the goal index changed or the tracking error grew past the bounds; returns
+        whether it replanned. ``ref_now``: the current plan's reference at ``t`` if the caller has
+        it (saves sampling it again)."""
         traj = self._require_plan()
         state = _check_state(state_w)
         if not math.isfinite(t):
@@ -443,18 +447,19 @@ class LookaheadPlanner:
         if k != self.goal_index:
             reason = "goal_index"
         else:
-            e_xy, e_yaw = self.tracking_error(t, state)
+            e_xy, e_yaw = self.tracking_error(t, state, ref_now)
             big = e_xy > self.config.replan_error or e_yaw > self.config.replan_yaw_error
             reason = "tracking_error" if big else None
         self.goal_index = k
         if reason is None or k >= n:  # all goals reached: keep the plan, which ends at rest
-            return
+            return False
         ref = traj.at_time(t)
         start = state.copy()
         start[2] = ref.pos[2] + float(_wrap(state[2] - ref.pos[2]))  # keep yaw continuous
         self.trajectory = plan_through_goals(start, self.goals_w[k:], self.config, t_start=t, start_acc_w=ref.acc)
         self.replan_count += 1
         self.last_replan_reason = reason
+        return True
 
     def sample(self, t: float) -> Reference:
         """Reference at time ``t`` s: pos/vel/acc arrays of shape (3,)."""

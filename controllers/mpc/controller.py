@@ -38,6 +38,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from smoothturn import go2
+from smoothturn.planners import LookaheadPlanner, Reference
 from smoothturn.sim import MotorCommand, RobotState
 
 from ..base import Commands, Controller
@@ -171,7 +172,7 @@ class MPCController(Controller):
         self.planners = [self._shared_planner] * B
 
     def _make_planner(self):
-        from smoothturn.planners import LookaheadPlanner, PlannerConfig, PlannerLimits, StopAndGoPlanner
+        from smoothturn.planners import PlannerConfig, PlannerLimits, StopAndGoPlanner
 
         c = self.cfg
         limits = PlannerLimits(v_max=c.v_max, a_max=c.a_max, j_max=6 * c.a_max, yaw_rate_max=c.yaw_rate_max,
@@ -271,10 +272,19 @@ class MPCController(Controller):
             if not self.holding[e] and planner is not None:
                 t = float(state.time[e])
                 try:
-                    if commands is not None and hasattr(planner, "update"):
-                        planner.update(t, planar[e], int(commands.k[e]))
+                    ref = None
                     if cfg.yaw_preview > 0 and m_int is not None:  # one sample covers the preview
                         ref = planner.sample_horizon(t, dt, N + 1 + m_int)
+                    if commands is not None and isinstance(planner, LookaheadPlanner):
+                        now = None if ref is None else Reference(ref.pos[0], ref.vel[0], ref.acc[0])
+                        if planner.update(t, planar[e], int(commands.k[e]), ref_now=now):
+                            ref = None  # replanned: sample the new plan
+                    elif commands is not None and hasattr(planner, "update"):
+                        planner.update(t, planar[e], int(commands.k[e]))
+                        ref = None
+                    if cfg.yaw_preview > 0 and m_int is not None:  # one sample covers the preview
+                        if ref is None:
+                            ref = planner.sample_horizon(t, dt, N + 1 + m_int)
                         pos, vel = np.array(ref.pos[:N + 1], dtype=float), np.array(ref.vel[:N + 1], dtype=float)
                         pos[:, 2] = ref.pos[m_int:m_int + N + 1, 2]
                         vel[:, 2] = ref.vel[m_int:m_int + N + 1, 2]

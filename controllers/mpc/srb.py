@@ -519,12 +519,10 @@ class BatchedConvexMPC:
                 jobs.append((Hs[e][sel] + Hc[sel], g[e, idx], idx.size // 3, x_ws))
             solved = self._solve_many(jobs)
             failed = []
+            solved_status = proxsuite.proxqp.QPSolverOutput.PROXQP_SOLVED
             for e, (x, st) in zip(todo, solved):
-                C, lo, hi = self._constraints(idxs[e].size // 3)
-                viol = float(max(np.max(C @ x - hi, initial=0.0), np.max(lo - C @ x, initial=0.0))) \
-                    if np.isfinite(x).all() else np.inf
-                status[e] = str(st).split(".")[-1]
-                if st == proxsuite.proxqp.QPSolverOutput.PROXQP_SOLVED and viol < 1.0:
+                status[e] = "PROXQP_SOLVED" if st == solved_status else str(st).split(".")[-1]
+                if st == solved_status and self._violation(x) < 1.0:
                     ok[e] = True
                     U[e, idxs[e]] = x
                 else:
@@ -541,6 +539,15 @@ class BatchedConvexMPC:
         self.prev_u[envs] = forces
         self.has_prev[envs] = True
         return forces, ok
+
+    def _violation(self, x: np.ndarray) -> float:
+        """Largest constraint violation [N] of stance forces ``x (3 nf,)`` (inf if non-finite)."""
+        f = x.reshape(-1, 3)
+        if not np.isfinite(f).all():
+            return np.inf
+        mu_fz = self.cfg.mu * f[:, 2]
+        return float(max(0.0, (np.abs(f[:, 0]) - mu_fz).max(), (np.abs(f[:, 1]) - mu_fz).max(),
+                         (f[:, 2] - self.cfg.fz_max).max(), (self.cfg.fz_min - f[:, 2]).max()))
 
     def _solve_many(self, jobs) -> list:
         """Solve QPs ``(H, g, nf, x_warm or None)``; returns ``(x, status)`` per QP, in order."""
