@@ -310,9 +310,24 @@ def _single_thread_worker() -> None:
 
 
 def _worker_cell(args):
-    """Pool task: one whole cell in this (single-threaded) process; returns ``(plan index, CellResult)``."""
-    n, spec, track, thresholds, episodes, seed, time_limit, sim_config, rand = args
-    return n, run_cell(spec, track, thresholds, episodes, seed, time_limit, sim_config, rand, jobs=1)
+    """Pool task: a chunk of a cell's episodes in this (single-threaded) process; returns
+    ``(plan index, CellResult, start, end)`` (``time.time()`` stamps)."""
+    n, spec, track, thresholds, episodes, ids, seed, time_limit, sim_config, rand = args
+    start = time.time()
+    cell = run_cell(spec, track, thresholds, episodes, seed, time_limit, sim_config, rand, jobs=1, episode_ids=ids)
+    return n, cell, start, time.time()
+
+
+def _chunks(costs: list[float], episodes: list[int], jobs: int, min_chunk) -> list[int]:
+    """Chunks per cell for ``jobs`` workers: 1 each when there are enough cells to keep the workers
+    busy (≥ 2 per worker); otherwise a cell is split in proportion to its share of the estimated
+    cost (at most ``jobs`` chunks of ≥ ``min_chunk[i]`` episodes), so that an expensive cell (an
+    MPC's) does not run alone on one core while the others idle."""
+    if len(costs) >= 2 * jobs or jobs <= 1:
+        return [1] * len(costs)
+    share = sum(costs) / jobs
+    return [int(max(1, min(jobs, round(c / share) if share > 0 else 1, e // m)))
+            for c, e, m in zip(costs, episodes, min_chunk)]
 
 
 def _worker_episode(args):
@@ -328,22 +343,24 @@ def _worker_episode(args):
 
 def run_cell(controller, track: Track, thresholds: Thresholds, episodes: int, seed: int = 0,
              time_limit: float = 10.0, sim_config: SimConfig = SimConfig(), randomization=None,
-             jobs: int = 1, pool=None, on_episodes=None) -> CellResult:
+             jobs: int = 1, pool=None, on_episodes=None, episode_ids=None) -> CellResult:
     """Run one cell. ``controller`` is a spec (``controllers.make``) or a Controller instance.
 
     Batched controllers run ``min(episodes, MAX_BATCH)`` envs at once with ``jobs`` physics threads;
     unbatched ones one env at a time, spread over ``pool`` (a multiprocessing pool, specs only) when
-    given. ``on_episodes(n)`` is called as episodes finish (progress).
+    given. ``on_episodes(n)`` is called as episodes finish (progress). ``episode_ids``: run only
+    these episodes of the cell's ``episodes`` (a chunk; :func:`merge_chunks` joins chunks).
     """
     rand = Randomization.evaluation() if randomization is None else randomization
     ctrl = make(controller) if isinstance(controller, str) else controller
     traj_ids = list(range(min(NUM_TRAJECTORIES, episodes)))
+    ids_all = list(range(episodes)) if episode_ids is None else [int(e) for e in episode_ids]
     records: list[dict] = []
     trajs: dict[int, np.ndarray] = {}
     t0 = time.perf_counter()
     if ctrl.batched:
-        for lo in range(0, episodes, MAX_BATCH):
-            ids = range(lo, min(lo + MAX_BATCH, episodes))
+        for lo in range(0, len(ids_all), MAX_BATCH):
+            ids = ids_all[lo:lo + MAX_BATCH]
             b = EpisodeBatch(ctrl, track, thresholds, ids, seed, time_limit, sim_config, rand, jobs, traj_ids).run()
             records += b.records()
             trajs.update({e: np.array(v) for e, v in b.traj.items()})
@@ -351,28 +368,50 @@ def run_cell(controller, track: Track, thresholds: Thresholds, episodes: int, se
                 on_episodes(len(ids))
     elif pool is not None and isinstance(controller, str):
         tasks = [(controller, track, thresholds, e, seed, time_limit, sim_config, rand, e in traj_ids)
-                 for e in range(episodes)]
+                 for e in ids_all]
         for recs, tr in pool.imap_unordered(_worker_episode, tasks):
             records += recs
             trajs.update(tr)
             if on_episodes:
                 on_episodes(len(recs))
     else:
-        for e in range(episodes):
+        for e in ids_all:
             b = EpisodeBatch(ctrl, track, thresholds, [e], seed, time_limit, sim_config, rand, 1,
                              [e] if e in traj_ids else []).run()
             records += b.records()
             trajs.update({k: np.array(v) for k, v in b.traj.items()})
             if on_episodes:
                 on_episodes(1)
-    records.sort(key=lambda r: r["episode"])
-    dec = decimation_for(ctrl.control_dt, sim_config.dt, ctrl.name)
-    row = {"controller": controller if isinstance(controller, str) else ctrl.name, "track": track.name,
+    name = controller if isinstance(controller, str) else ctrl.name
+    return _cell_result(name, ctrl.control_dt, track, thresholds, records, trajs, seed, time_limit, sim_config,
+                        rand, time.perf_counter() - t0)
+
+
+def _cell_result(name: str, control_dt: float, track: Track, thresholds: Thresholds, records: list[dict], trajs,
+                 seed: int, time_limit: float, sim_config: SimConfig, rand: Randomization, wall_s: float) -> CellResult:
+    records = sorted(records, key=lambda r: r["episode"])
+    dec = decimation_for(control_dt, sim_config.dt, name)
+    row = {"controller": name, "track": track.name,
            "thresholds": thresholds_dict(thresholds), **summarize(records),
            "lower_bound_time": round(_lower_bound(track, thresholds, rand), 6),
            "control_dt": dec * sim_config.dt, "seed": int(seed), "time_limit": float(time_limit),
-           "sim_dt": sim_config.dt, "wall_s": round(time.perf_counter() - t0, 3)}
-    return CellResult(row, records, trajs)
+           "sim_dt": sim_config.dt, "wall_s": round(wall_s, 3)}
+    return CellResult(row, records, dict(trajs))
+
+
+def merge_chunks(parts: list[tuple[CellResult, float, float]], track: Track, thresholds: Thresholds, seed: int,
+                 time_limit: float, sim_config: SimConfig, rand: Randomization) -> CellResult:
+    """One cell from chunks ``(CellResult, start, end)`` (``time.time()`` stamps) of its episodes.
+
+    The row is computed from all records as :func:`run_cell` would; ``wall_s`` is the elapsed time
+    from the first chunk's start to the last one's end.
+    """
+    records = [r for c, _, _ in parts for r in c.records]
+    trajs = {e: a for c, _, _ in parts for e, a in c.trajectories.items()}
+    first = parts[0][0].row
+    wall = max(e for _, _, e in parts) - min(b for _, b, _ in parts)
+    return _cell_result(first["controller"], first["control_dt"], track, thresholds, records, trajs, seed,
+                        time_limit, sim_config, rand, wall)
 
 
 def _lower_bound(track: Track, thresholds: Thresholds | None, rand: Randomization) -> float:
@@ -609,18 +648,26 @@ def evaluate(controllers=None, tracks=None, thresholds=None, episodes: int | Non
         for n, cell in enumerate(slots):
             if cell is not None:
                 finished(n, None)
-        cell_pool = jobs > 1 and len(todo) > 1 and all(isinstance(plan[n][1], str) for n, _, _ in todo)
+        eps = [n_episodes[_controller_key(plan[n][1])] for n, _, _ in todo]
+        k = _chunks([e * bar.rate[_controller_key(plan[n][1])] for (n, _, _), e in zip(todo, eps)], eps, jobs,
+                    [16 if probes[_controller_key(plan[n][1])].batched else 1 for n, _, _ in todo])
+        cell_pool = jobs > 1 and sum(k) > 1 and all(isinstance(plan[n][1], str) for n, _, _ in todo)
         if cell_pool:
-            # Whole cells in `jobs` single-threaded worker processes: the controllers' Python work
-            # (MPC setup, policy inference, bookkeeping) then runs on every core, not just the
-            # physics and the QPs. Episode seeding makes the numbers the same as in one process.
-            pool = mp.get_context("spawn").Pool(min(jobs, len(todo)), initializer=_single_thread_worker)
-            tasks = [(n, plan[n][1], plan[n][2], plan[n][0], n_episodes[plan[n][1]], seed, time_limit,
-                      sim_config, rand) for n, _, _ in todo]
+            # Cells (or chunks of a cell's episodes, see _chunks) in `jobs` single-threaded worker
+            # processes: the controllers' Python work then runs on every core, not just the physics
+            # and the QPs. Episode seeding makes the numbers the same as in one process.
+            tasks = [(n, plan[n][1], plan[n][2], plan[n][0], e, ids.tolist(), seed, time_limit, sim_config, rand)
+                     for (n, _, _), e, kn in zip(todo, eps, k) for ids in np.array_split(np.arange(e), kn)]
+            pool = mp.get_context("spawn").Pool(min(jobs, len(tasks)), initializer=_single_thread_worker)
             where = {n: (key, d) for n, key, d in todo}
-            bar.set_description(f"{len(todo)} cells on {min(jobs, len(todo))} processes")
-            for n, cell in pool.imap_unordered(_worker_cell, tasks):
-                finished(n, cell, *where[n])
+            parts: dict[int, list] = {n: [] for n, _, _ in todo}
+            need = {n: kn for (n, _, _), kn in zip(todo, k)}
+            bar.set_description(f"{len(todo)} cells on {min(jobs, len(tasks))} processes")
+            for n, chunk, start, end in pool.imap_unordered(_worker_cell, tasks):
+                parts[n].append((chunk, start, end))
+                if len(parts[n]) == need[n]:
+                    th, c, t = plan[n]
+                    finished(n, merge_chunks(parts.pop(n), t, th, seed, time_limit, sim_config, rand), *where[n])
         else:
             for n, key, cell_dir in todo:
                 th, c, t = plan[n]

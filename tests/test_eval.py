@@ -449,3 +449,18 @@ def test_progress_estimate_weights_episodes_by_measured_controller_cost():
     bar.cell_done("mpc", 64, None)  # reused from disk
     assert bar.episodes_done == 64 + 256 + 64 and bar.next_cell == 3
     bar.close()
+
+
+def test_expensive_cells_split_into_episode_chunks_with_the_same_numbers():
+    from smoothturn.eval.runner import _chunks
+    assert _chunks([1.0, 4.0], [64, 64], 2, [16, 16]) == [1, 2]  # the expensive cell gets both workers
+    assert _chunks([1.0] * 4, [64] * 4, 2, [16] * 4) == [1] * 4  # enough cells: no split
+    assert _chunks([4.0], [20], 2, [16]) == [1]  # too few episodes for two chunks
+    kw = dict(time_limit=0.3, progress=False, plots=False)
+    split = evaluate(["stand"], ["60cw"], [TH], episodes=32, jobs=2, **kw)  # one cell, two chunks
+    whole = evaluate(["stand"], ["60cw"], [TH], episodes=32, jobs=1, **kw)
+    assert split.cells[0].records == whole.cells[0].records
+    assert sorted(split.cells[0].trajectories) == sorted(whole.cells[0].trajectories) == list(range(8))
+    drop = ("wall_s", "cell")
+    assert {k: v for k, v in split.runs[0].items() if k not in drop} == {k: v for k, v in whole.runs[0].items()
+                                                                           if k not in drop}
