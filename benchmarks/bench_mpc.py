@@ -6,12 +6,13 @@
     python benchmarks/bench_mpc.py --straight 4   # + a 20 m straight track through the eval
 
 ``--batch``: the batched ``mpc`` at B = 1, 16, 64, 256 envs (one ``EpisodeBatch`` of 60cw episodes,
-``--batch-seconds`` simulated seconds, all cores: physics threads and QP threads), beside the
-one-env :class:`UnbatchedMPCController` at B = 1 (one core, as the evaluation ran it per worker
-process) and the shipped SmoothTurn policy on the same envs; wall seconds per simulated
-env-second, and the ratios to the unbatched MPC and to the policy, all measured in this run. It
-also times the two parallel QP paths (``threads``: ``solve_no_gil`` on a thread pool; ``batchqp``:
-``BatchQP`` + ``solve_in_parallel``) at B = 64.
+``--batch-seconds`` simulated seconds, one core: one physics thread, one QP thread, as in the
+evaluation's worker processes), beside the one-env :class:`UnbatchedMPCController` at B = 1 (one
+core, as the evaluation ran it per worker process) and the shipped SmoothTurn policy on the same
+envs; wall seconds per simulated env-second, and the ratios to the unbatched MPC and to the
+policy, all measured in this run. It also times the two parallel QP paths (``threads``:
+``solve_no_gil`` on a thread pool; ``batchqp``: ``BatchQP`` + ``solve_in_parallel``) at B = 64
+with all cores in one process.
 
 Everything runs in one thread (the simulation with ``nthread=1``, proxsuite's OpenMP limited to one
 thread). Costs are CPU seconds of this process (``time.process_time``), so they stay meaningful on
@@ -93,21 +94,24 @@ def bench_batch(seconds: float, sizes=(1, 16, 64, 256)) -> dict:
     from smoothturn.controllers.mpc import UnbatchedMPCController
 
     cores = os.cpu_count() or 1
+    os.environ["SMOOTHTURN_THREADS"] = "1"  # one core, as in the evaluation's worker processes
     out = {"seconds": seconds, "cores": cores, "mpc": {}, "smoothturn": {}}
     w_u, c_u, f_u, _ = cost_per_env_second(UnbatchedMPCController, 1, seconds, 1)
     out["unbatched_mpc_B1"] = dict(wall=w_u, cpu=c_u, falls=f_u)
     print(f"unbatched MPC, B = 1 (one core): {w_u:.4f} wall s / env-s ({c_u:.4f} CPU), falls {f_u}")
     for B in sizes:
-        w, c, f, _ = cost_per_env_second(lambda: make("mpc"), B, seconds, cores)
-        ws, cs, fs, _ = cost_per_env_second(lambda: make("smoothturn"), B, seconds, cores)
+        w, c, f, _ = cost_per_env_second(lambda: make("mpc"), B, seconds, 1)
+        ws, cs, fs, _ = cost_per_env_second(lambda: make("smoothturn"), B, seconds, 1)
         out["mpc"][B] = dict(wall=w, cpu=c, falls=f)
         out["smoothturn"][B] = dict(wall=ws, cpu=cs, falls=fs)
-        print(f"B = {B:3d}: batched MPC {w:.4f} wall s / env-s ({c:.4f} CPU; {w_u / w:5.1f}x faster than the "
-              f"unbatched MPC at B = 1), SmoothTurn {ws:.4f} ({w / ws:4.1f}x cheaper than the MPC); falls {f} / {fs}")
+        print(f"B = {B:3d}, one core: batched MPC {w:.4f} wall s / env-s ({c:.4f} CPU; speed-up over the "
+              f"unbatched MPC at B = 1: {w_u / w:4.1f}x), SmoothTurn {ws:.4f} (MPC / SmoothTurn: {w / ws:4.1f}x); "
+              f"falls {f} / {fs}")
+    del os.environ["SMOOTHTURN_THREADS"]
     from smoothturn.controllers.mpc import MPCController, MPCControllerConfig
-    for backend in ("threads", "batchqp"):
-        w, c, f, ctrl = cost_per_env_second(lambda: MPCController(MPCControllerConfig(qp_backend=backend)), 64,
-                                            seconds, cores)
+    for backend in ("threads", "batchqp"):  # the two parallel QP paths, all cores in one process
+        w, c, f, ctrl = cost_per_env_second(
+            lambda: MPCController(MPCControllerConfig(qp_backend=backend, qp_threads=0)), 64, seconds, cores)
         qp = float(np.sum(ctrl.mpc.solve_times))
         out[f"qp_{backend}_B64"] = dict(wall=w, qp_wall_s=qp, ticks=len(ctrl.mpc.solve_times))
         print(f"QP path {backend:8s}, B = 64: {w:.4f} wall s / env-s; QP solving {1e3 * qp / len(ctrl.mpc.solve_times):.1f} ms "

@@ -85,8 +85,10 @@ class MPCControllerConfig:
     #: ground the legs barely rotate with the trunk, so the full composite inertia (fraction 1)
     #: overestimates the roll inertia ~7× and the MPC's roll loop oscillates at its own rate.
     leg_inertia_fraction: float = 0.3
-    #: threads for the QPs of one MPC tick; 0: all cores
-    qp_threads: int = 0
+    #: threads for the QPs of one MPC tick (0: all cores). 1 by default: on the 2-core machine a
+    #: second thread made a 64-env cell slower (20.1 s against 14.75 s, docs/benchmarks.md); the
+    #: evaluation uses the cores with worker processes instead
+    qp_threads: int = 1
     #: how the QPs of one tick are solved in parallel (:class:`.srb.BatchedConvexMPC`): ``"threads"``
     #: (``solve_no_gil`` on a thread pool) or ``"batchqp"`` (``BatchQP`` + ``solve_in_parallel``)
     qp_backend: str = "threads"

@@ -417,9 +417,10 @@ class BatchedConvexMPC:
     * ``"threads"`` (default): ``proxsuite.proxqp.dense.solve_no_gil`` on a thread pool, each thread
       setting up and solving its share of the QPs without holding the GIL;
     * ``"batchqp"``: the QPs built in place in a ``proxsuite.proxqp.dense.BatchQP`` and solved by
-      ``solve_in_parallel``. Its ``init`` (preconditioning, in the calling thread) is serial, and on
-      the recorded track QPs that made it ~2× slower per tick than ``"threads"``
-      (``benchmarks/bench_mpc.py`` prints both).
+      ``solve_in_parallel``; its ``init`` runs serially in the calling thread. On 320 recorded
+      track QPs it took 138–186 ms against 83–102 ms for ``"threads"`` on one thread, 80–94 against
+      60–64 ms on two; inside the controller (64 envs, two threads) both took ~25 ms per tick
+      (``benchmarks/bench_mpc.py --batch``, docs/benchmarks.md).
 
     Each env's primal is warm-started with its own previous solution shifted by one step.
 
