@@ -31,6 +31,18 @@ class PolicyLoadError(ValueError):
     """A policy directory that is missing, broken, or made for another observation layout."""
 
 
+def read_policy_dir(path: Path, error: type[Exception] = PolicyLoadError) -> tuple[Path, dict]:
+    """``(policy.pt path, policy.json contents)`` of a policy directory; raises ``error`` naming a
+    missing file or invalid JSON."""
+    pt, meta_path = path / "policy.pt", path / "policy.json"
+    if not pt.exists() or not meta_path.exists():
+        raise error(f"{path}: expected policy.pt and policy.json (from `smoothturn train`)")
+    try:
+        return pt, json.loads(meta_path.read_text())
+    except json.JSONDecodeError as exc:
+        raise error(f"{meta_path}: invalid JSON ({exc})") from None
+
+
 class PolicyController(Controller):
     """Runs an exported policy on B envs at once (50 Hz, PD kp 25 / kd 0.6, action scale 0.25)."""
 
@@ -42,13 +54,8 @@ class PolicyController(Controller):
         path = Path(path)
         if path.is_file():
             path = path.parent
-        pt, meta_path = path / "policy.pt", path / "policy.json"
-        if not pt.exists() or not meta_path.exists():
-            raise PolicyLoadError(f"{path}: expected policy.pt and policy.json (from `smoothturn train`)")
-        try:
-            meta = json.loads(meta_path.read_text())
-        except json.JSONDecodeError as exc:
-            raise PolicyLoadError(f"{meta_path}: invalid JSON ({exc})") from None
+        pt, meta = read_policy_dir(path)
+        meta_path = path / "policy.json"
         n = int(meta.get("n_lookahead", -1))
         if meta.get("obs_layout") != [list(x) for x in obs_mod.layout(n)] or meta.get("obs_dim") != obs_mod.obs_dim(n):
             raise PolicyLoadError(f"{meta_path}: observation layout {meta.get('obs_layout')} does not match this "

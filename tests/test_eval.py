@@ -11,11 +11,11 @@ import numpy as np
 import pytest
 
 from smoothturn import cli
-from smoothturn.controllers import Controller, Stand
+from smoothturn.controllers import Stand
 from smoothturn.controllers import base as ctrl_base
 from smoothturn.eval import (EvalError, default_controllers, evaluate, lower_bound_length, lower_bound_time,
                              point_mass_time, run_cell, summarize)
-from smoothturn.sim import MotorCommand, SimConfig
+from smoothturn.sim import SimConfig
 from smoothturn.task import Thresholds
 from smoothturn.tracks import Track, paper_track
 

@@ -119,6 +119,17 @@ def mpc_inertia(model, leg_inertia_fraction: float) -> np.ndarray:
     return trunk + leg_inertia_fraction * (composite - trunk)
 
 
+def make_planner(cfg: MPCControllerConfig, stop_and_go: bool = False) -> LookaheadPlanner:
+    """The reference planner of one env: ruckig lookahead (or stop-and-go) with the config's limits."""
+    from smoothturn.planners import PlannerConfig, PlannerLimits, StopAndGoPlanner
+
+    limits = PlannerLimits(v_max=cfg.v_max, a_max=cfg.a_max, j_max=6 * cfg.a_max, yaw_rate_max=cfg.yaw_rate_max,
+                           yaw_acc_max=cfg.yaw_acc_max, yaw_jerk_max=6 * cfg.yaw_acc_max)
+    pc = PlannerConfig(limits=limits, dt=cfg.mpc.dt, horizon_steps=cfg.mpc.horizon,
+                       corner_exponent=cfg.corner_exponent)
+    return StopAndGoPlanner(pc) if stop_and_go else LookaheadPlanner(pc)
+
+
 class MPCController(Controller):
     """Convex MPC for B Go2 robots at once (``batched = True``), reference from per-env ruckig planners."""
 
@@ -174,14 +185,7 @@ class MPCController(Controller):
         self.planners = [self._shared_planner] * B
 
     def _make_planner(self):
-        from smoothturn.planners import PlannerConfig, PlannerLimits, StopAndGoPlanner
-
-        c = self.cfg
-        limits = PlannerLimits(v_max=c.v_max, a_max=c.a_max, j_max=6 * c.a_max, yaw_rate_max=c.yaw_rate_max,
-                               yaw_acc_max=c.yaw_acc_max, yaw_jerk_max=6 * c.yaw_acc_max)
-        pc = PlannerConfig(limits=limits, dt=c.mpc.dt, horizon_steps=c.mpc.horizon,
-                           corner_exponent=c.corner_exponent)
-        return StopAndGoPlanner(pc) if self.stop_and_go else LookaheadPlanner(pc)
+        return make_planner(self.cfg, self.stop_and_go)
 
     # ----------------------------------------------------------------- reset
     def reset(self, env_ids, commands: Commands, state: RobotState) -> None:

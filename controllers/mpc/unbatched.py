@@ -36,7 +36,7 @@ from smoothturn import go2
 from smoothturn.sim import MotorCommand, RobotState
 
 from ..base import Commands, Controller
-from .controller import MPCControllerConfig, mpc_inertia, rpy_from_matrix, wrap_angle
+from .controller import MPCControllerConfig, make_planner, mpc_inertia, rpy_from_matrix, wrap_angle
 from .gait import GaitScheduler
 from .srb import ConvexMPC
 from .swing import raibert_foothold, swing_point
@@ -74,14 +74,7 @@ class UnbatchedMPCController(Controller):
 
     # --------------------------------------------------------------- planner
     def _make_planner(self):
-        from smoothturn.planners import LookaheadPlanner, PlannerConfig, PlannerLimits, StopAndGoPlanner
-
-        c = self.cfg
-        limits = PlannerLimits(v_max=c.v_max, a_max=c.a_max, j_max=6 * c.a_max, yaw_rate_max=c.yaw_rate_max,
-                               yaw_acc_max=c.yaw_acc_max, yaw_jerk_max=6 * c.yaw_acc_max)
-        pc = PlannerConfig(limits=limits, dt=c.mpc.dt, horizon_steps=c.mpc.horizon,
-                           corner_exponent=c.corner_exponent)
-        return StopAndGoPlanner(pc) if self.stop_and_go else LookaheadPlanner(pc)
+        return make_planner(self.cfg, self.stop_and_go)
 
     # ----------------------------------------------------------------- reset
     def reset_internal(self, t: float) -> None:

@@ -106,13 +106,9 @@ def sample_observations(script, num: int = 256, seed: int = 0) -> np.ndarray:
 
 
 def _load(policy_dir: Path):
-    pt, meta_path = policy_dir / "policy.pt", policy_dir / "policy.json"
-    if not pt.exists() or not meta_path.exists():
-        raise PolicyExportError(f"{policy_dir}: expected policy.pt and policy.json (from `smoothturn train`)")
-    try:
-        meta = json.loads(meta_path.read_text())
-    except json.JSONDecodeError as exc:
-        raise PolicyExportError(f"{meta_path}: invalid JSON ({exc})") from None
+    from smoothturn.controllers.policy import read_policy_dir
+
+    pt, meta = read_policy_dir(policy_dir, PolicyExportError)
     try:
         script = torch.jit.load(str(pt), map_location="cpu").eval()
     except Exception as exc:  # noqa: BLE001 - torch raises many kinds
