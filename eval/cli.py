@@ -83,7 +83,9 @@ def add_cli(subparsers) -> None:
     p.add_argument("--seed", type=int, default=0, help="episode i is randomized from (seed, i) alone")
     p.add_argument("--out", default="eval_out", metavar="DIR", help="output directory")
     p.add_argument("--jobs", type=int, default=None, help="cores to use (default: all)")
-    p.add_argument("--time-limit", type=float, default=10.0, metavar="SECONDS", help="episode time limit")
+    p.add_argument("--time-limit", type=float, default=None, metavar="SECONDS",
+                   help="episode time limit for every track (default: each track's own: its file's time_limit, "
+                        "else 10 s for the paper's tracks and max(10, length/1 m/s + turning/2 rad/s))")
     p.add_argument("--sim-dt", type=float, default=0.005, metavar="SECONDS",
                    help="physics step for every controller (sim-to-sim robustness checks)")
     p.add_argument("--no-plots", action="store_true", help="skip the PNG plots")
@@ -101,7 +103,8 @@ def add_cli(subparsers) -> None:
                    help="reach thresholds (default: 0.2,30,0.5,60)")
     q.add_argument("--seed", type=int, default=0)
     q.add_argument("--episode", type=int, default=0, help="which episode of the seed (as in eval)")
-    q.add_argument("--time-limit", type=float, default=10.0, metavar="SECONDS")
+    q.add_argument("--time-limit", type=float, default=None, metavar="SECONDS",
+                   help="episode time limit (default: the track's own, as in eval)")
     q.add_argument("--sim-dt", type=float, default=0.005, metavar="SECONDS")
     q.add_argument("--video", default=None, metavar="OUT.mp4|OUT.gif", help="render offscreen to this file")
     q.add_argument("--width", type=int, default=480)

@@ -147,17 +147,19 @@ def _sync(batch: EpisodeBatch, model, data) -> None:
     mujoco.mj_forward(model, data)
 
 
-def play(controller, track, thresholds, seed: int = 0, episode: int = 0, time_limit: float = 10.0,
+def play(controller, track, thresholds, seed: int = 0, episode: int = 0, time_limit: float | None = None,
          sim_config: SimConfig | None = None, video: str | None = None, width: int = 480, height: int = 360,
          fps: float = 25.0) -> dict:
     """Run episode ``episode`` of seed ``seed`` (the same one ``evaluate`` runs) and show or record it.
 
     Without ``video``: MuJoCo's passive viewer in real time (needs a display). With ``video``
     (``.mp4``/``.gif``): offscreen frames at ``fps``. Returns the episode record (plus ``"video"``).
-    Raises RenderError with a fix when no display / GL backend is available.
+    Raises RenderError with a fix when no display / GL backend is available. ``time_limit`` None:
+    the track's own (:meth:`Track.effective_time_limit`).
     """
     from smoothturn.controllers import make
     ctrl = make(controller) if isinstance(controller, str) else controller
+    time_limit = track.effective_time_limit() if time_limit is None else time_limit
     batch = EpisodeBatch(ctrl, track, thresholds, [episode], seed, time_limit,
                          SimConfig() if sim_config is None else sim_config, traj_episodes=[])
     if video is None:

@@ -61,6 +61,13 @@ def _time(r) -> str:
     return "—" if r.get("time_mean") is None else f"{r['time_mean']:.2f} ± {r['time_std']:.2f}"
 
 
+def _limit_text(limit) -> str:
+    """``10 s``, or ``per track: 60cw 10 s, random-8-0 31.5 s``."""
+    if isinstance(limit, dict):
+        return "per track: " + ", ".join(f"{k} {v:g} s" for k, v in limit.items())
+    return f"{limit:g} s"
+
+
 def table_markdown(results) -> str:
     """Markdown laid out like the paper's Table 1: FR %, SR %, time mean ± std per track; best in bold."""
     cfg = results.config
@@ -68,7 +75,7 @@ def table_markdown(results) -> str:
     ctrls = cfg["controllers"]
     by = {(_th_key(r["thresholds"]), r["controller"], r["track"]): r for r in results.runs}
     lines = ["# Fall rate (FR), success rate (SR) and completion time of successful episodes", "",
-             f"{_episodes_text(cfg['episodes'])} episodes per cell, seed {cfg['seed']}, time limit {cfg['time_limit']:g} s, "
+             f"{_episodes_text(cfg['episodes'])} episodes per cell, seed {cfg['seed']}, time limit {_limit_text(cfg['time_limit'])}, "
              f"sim dt {cfg['sim']['dt']:g} s. Time is mean ± std over successful episodes (— when none). "
              "Best per threshold setting and track in bold (when two or more controllers ran).", ""]
     head = ["(ε_xy, ε_θ)(ε⁺_xy, ε⁺_θ)", "Controller"]

@@ -549,7 +549,7 @@ def default_episodes(ctrl: Controller) -> int:
 
 
 def evaluate(controllers=None, tracks=None, thresholds=None, episodes: int | None = None, seed: int = 0,
-             out_dir=None, jobs: int | None = None, time_limit: float = 10.0,
+             out_dir=None, jobs: int | None = None, time_limit: float | None = None,
              sim_config: SimConfig | None = None, progress: bool = True, plots: bool = True,
              randomization: Randomization | None = None) -> Results:
     """Evaluate every controller on every track under every threshold setting.
@@ -568,7 +568,10 @@ def evaluate(controllers=None, tracks=None, thresholds=None, episodes: int | Non
             cells run in ``jobs`` single-threaded worker processes; one cell alone uses ``jobs``
             physics threads (batched controllers) or worker processes (unbatched ones). The numbers
             do not depend on it (episode seeding).
-        time_limit: episode limit [s]; sim_config: physics (its ``dt``; decimation follows each controller).
+        time_limit: episode limit [s] for every track; ``None`` = each track's own
+            (:meth:`Track.effective_time_limit`: its file's ``time_limit``, else 10 s for the paper's
+            tracks and ``max(10 s, length / 1 m/s + turning / 2 rad/s)`` for others).
+        sim_config: physics (its ``dt``; decimation follows each controller).
         plots: write PNG plots to ``out_dir/plots`` at the end.
     Returns:
         :class:`Results`; rows as described in docs/eval.md.
@@ -589,8 +592,9 @@ def evaluate(controllers=None, tracks=None, thresholds=None, episodes: int | Non
         raise EvalError("--episodes must be >= 1")
     if seed < 0:
         raise EvalError("--seed must be >= 0")
-    if not time_limit > 0:
+    if time_limit is not None and not time_limit > 0:
         raise EvalError("--time-limit must be > 0")
+    limits = {t.name: float(time_limit) if time_limit is not None else t.effective_time_limit() for t in track_list}
     # Build each controller once up front: unknown names and bad control periods fail before any work.
     probes = {}
     for c in controllers:
@@ -602,7 +606,8 @@ def evaluate(controllers=None, tracks=None, thresholds=None, episodes: int | Non
         "controllers": [_controller_key(c) for c in controllers],
         "tracks": [t.to_json_dict() for t in track_list],
         "thresholds": [thresholds_dict(t) for t in th_list],
-        "episodes": n_episodes, "seed": int(seed), "time_limit": float(time_limit),
+        "episodes": n_episodes, "seed": int(seed),
+        "time_limit": float(time_limit) if time_limit is not None else _one_or_per_track(limits),
         "sim": _jsonable(asdict(replace(sim_config, nthread=jobs))), "randomization": _jsonable(asdict(rand)),
         "jobs": jobs, "smoothturn_version": __version__,
         "lower_bound": {"v_max": go2.TOP_SPEED, "friction": max(rand.friction), "gravity": 9.81,
@@ -616,11 +621,11 @@ def evaluate(controllers=None, tracks=None, thresholds=None, episodes: int | Non
     plan = [(th, c, t) for th in th_list for c in controllers for t in track_list]
     from .report import write_plots, write_reports
     bar = _CostProgress([(_controller_key(c), n_episodes[_controller_key(c)]) for _, c, _ in plan],
-                        {k: _prior_seconds_per_episode(p, time_limit) for k, p in probes.items()}, progress)
+                        {k: _prior_seconds_per_episode(p, max(limits.values())) for k, p in probes.items()}, progress)
     todo = []  # (plan index, key, cell dir) of the cells to run
     slots: list[CellResult | None] = [None] * len(plan)
     for n, (th, c, t) in enumerate(plan):
-        key = cell_key(c, t, th, n_episodes[_controller_key(c)], seed, time_limit, sim_config, rand)
+        key = cell_key(c, t, th, n_episodes[_controller_key(c)], seed, limits[t.name], sim_config, rand)
         cell_dir = out / "cells" / _cell_dirname(key) if out is not None else None
         cell = _load_cell(cell_dir, key) if cell_dir is not None else None
         if cell is None:
@@ -656,7 +661,8 @@ def evaluate(controllers=None, tracks=None, thresholds=None, episodes: int | Non
             # Cells (or chunks of a cell's episodes, see _chunks) in `jobs` single-threaded worker
             # processes: the controllers' Python work then runs on every core, not just the physics
             # and the QPs. Episode seeding makes the numbers the same as in one process.
-            tasks = [(n, plan[n][1], plan[n][2], plan[n][0], e, ids.tolist(), seed, time_limit, sim_config, rand)
+            tasks = [(n, plan[n][1], plan[n][2], plan[n][0], e, ids.tolist(), seed, limits[plan[n][2].name],
+                      sim_config, rand)
                      for (n, _, _), e, kn in zip(todo, eps, k) for ids in np.array_split(np.arange(e), kn)]
             pool = mp.get_context("spawn").Pool(min(jobs, len(tasks)), initializer=_single_thread_worker)
             where = {n: (key, d) for n, key, d in todo}
@@ -667,7 +673,8 @@ def evaluate(controllers=None, tracks=None, thresholds=None, episodes: int | Non
                 parts[n].append((chunk, start, end))
                 if len(parts[n]) == need[n]:
                     th, c, t = plan[n]
-                    finished(n, merge_chunks(parts.pop(n), t, th, seed, time_limit, sim_config, rand), *where[n])
+                    finished(n, merge_chunks(parts.pop(n), t, th, seed, limits[t.name], sim_config, rand),
+                             *where[n])
         else:
             for n, key, cell_dir in todo:
                 th, c, t = plan[n]
@@ -677,7 +684,7 @@ def evaluate(controllers=None, tracks=None, thresholds=None, episodes: int | Non
                 use_pool = isinstance(c, str) and not probes[c].batched and jobs > 1 and episodes > 1
                 if use_pool and pool is None:
                     pool = mp.get_context("spawn").Pool(min(jobs, episodes))
-                cell = run_cell(c, t, th, episodes, seed, time_limit, sim_config, rand, jobs,
+                cell = run_cell(c, t, th, episodes, seed, limits[t.name], sim_config, rand, jobs,
                                 pool if use_pool else None, on_episodes=lambda k, ck=ck: bar.episodes(ck, k))
                 finished(n, cell, key, cell_dir)
     finally:
@@ -691,6 +698,12 @@ def evaluate(controllers=None, tracks=None, thresholds=None, episodes: int | Non
     if skipped and progress:
         print(f"smoothturn eval: reused {skipped} finished cell(s) from {out}", file=sys.stderr)
     return results
+
+
+def _one_or_per_track(limits: dict[str, float]):
+    """One number when every track has the same time limit, else ``{track: seconds}``."""
+    values = set(limits.values())
+    return values.pop() if len(values) == 1 else dict(limits)
 
 
 def _prior_seconds_per_episode(ctrl: Controller, time_limit: float) -> float:

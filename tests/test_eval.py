@@ -464,3 +464,16 @@ def test_expensive_cells_split_into_episode_chunks_with_the_same_numbers():
     drop = ("wall_s", "cell")
     assert {k: v for k, v in split.runs[0].items() if k not in drop} == {k: v for k, v in whole.runs[0].items()
                                                                            if k not in drop}
+
+
+def test_each_track_runs_at_its_own_time_limit_unless_one_is_given(tmp_path):
+    a, b = tmp_path / "a.json", tmp_path / "b.json"
+    a.write_text('{"goals": [[3, 0, 0]], "time_limit": 0.3}')
+    b.write_text('{"goals": [[0, 3, 90]], "time_limit": 0.5}')
+    kw = dict(episodes=1, jobs=1, progress=False, plots=False)
+    res = evaluate(["stand"], [str(a), str(b)], [TH], **kw)
+    assert [r["time_limit"] for r in res.runs] == [0.3, 0.5]
+    assert [c.records[0]["time"] for c in res.cells] == pytest.approx([0.3, 0.5])
+    assert res.config["time_limit"] == {"a": 0.3, "b": 0.5} and "per track: a 0.3 s, b 0.5 s" in res.table()
+    res = evaluate(["stand"], [str(a), str(b)], [TH], time_limit=0.2, **kw)
+    assert [r["time_limit"] for r in res.runs] == [0.2, 0.2] and res.config["time_limit"] == 0.2

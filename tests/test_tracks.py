@@ -119,3 +119,57 @@ def test_cli_bad_file_exits_2_with_one_line(tmp_path, capsys):
     assert err.count("\n") == 1 and "bad.json" in err and "Traceback" not in err
     assert cli.main(["tracks", "show", "nope"]) == 2
     assert "nope" in capsys.readouterr().err
+
+
+# --------------------------------------------------------------------------- random tracks, time limits
+
+def test_random_track_follows_the_goal_sampler_and_is_seeded():
+    import math
+
+    from smoothturn.task import wrap_to_pi
+    from smoothturn.tracks import random_track
+    t = random_track(8, seed=5, max_turn_deg=120.0, length=(1.0, 3.0))
+    assert t.num_goals == 8 and t.name == "random-8-5"
+    np.testing.assert_array_equal(t.goals_w, random_track(8, seed=5, max_turn_deg=120.0, length=(1.0, 3.0)).goals_w)
+    assert not np.array_equal(t.goals_w, random_track(8, seed=6, max_turn_deg=120.0, length=(1.0, 3.0)).goals_w)
+    prev = np.zeros(3)
+    for g in t.goals_w:
+        turn = wrap_to_pi(g[2] - prev[2])
+        assert abs(turn) <= math.radians(120.0) + 1e-12
+        h_prev = np.array([math.cos(prev[2]), math.sin(prev[2])])
+        h = np.array([math.cos(g[2]), math.sin(g[2])])
+        leg = g[:2] - prev[:2] - 0.5 * h_prev  # the sampler's 0.5 m pre-step, then the leg along the new heading
+        assert 1.0 - 1e-9 <= leg @ h <= 3.0 + 1e-9
+        assert abs(leg @ np.array([-h[1], h[0]])) < 1e-9
+        prev = g
+
+
+def test_random_spec_and_cli_file_give_the_same_track(tmp_path, capsys):
+    from smoothturn import cli
+    from smoothturn.tracks import random_track
+    t = load_track("random:5:2")
+    np.testing.assert_array_equal(t.goals_w, random_track(5, 2).goals_w)
+    out = tmp_path / "r.json"
+    assert cli.main(["tracks", "random", "--goals", "5", "--seed", "2", "--out", str(out)]) == 0
+    np.testing.assert_allclose(load_track(out).goals_w, t.goals_w, atol=1e-8)
+    for bad in ("random:0:1", "random:x:1", "random:3", "random:3:-1"):
+        with pytest.raises(TrackFileError, match="random"):
+            load_track(bad)
+
+
+def test_time_limit_convention(tmp_path):
+    from smoothturn.tracks import PAPER_TIME_LIMIT, default_time_limit
+    for name in ("60cw", "150zigzag"):
+        assert paper_track(name).effective_time_limit() == PAPER_TIME_LIMIT == 10.0
+    t = load_track("random:8:0")
+    assert t.time_limit is None
+    expected = max(10.0, t.length() / 1.0 + t.turning() / 2.0)
+    assert default_time_limit(t) == pytest.approx(expected) and expected > 10.0
+    f = tmp_path / "t.json"
+    f.write_text('{"goals": [[3, 0, 0], [3, 3, 90]], "time_limit": 25}')
+    assert load_track(f).effective_time_limit() == 25.0
+    assert load_track(f).to_json_dict()["time_limit"] == 25.0
+    for bad in ("-1", "0", '"ten"'):
+        f.write_text('{"goals": [[3, 0, 0]], "time_limit": %s}' % bad)
+        with pytest.raises(TrackFileError, match="time_limit"):
+            load_track(f)
