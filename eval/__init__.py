@@ -5,8 +5,19 @@
 >>> res.runs[0]["success_rate"]                                                          # doctest: +SKIP
 """
 from .metrics import OUTCOMES, lower_bound_length, lower_bound_time, point_mass_time, summarize
-from .runner import (CellResult, EpisodeBatch, EvalError, Results, cell_key, decimation_for, default_controllers,
-                     episode_seed, evaluate, run_cell, thresholds_dict)
+from .runner import (
+    CellResult,
+    EpisodeBatch,
+    EvalError,
+    Results,
+    cell_key,
+    decimation_for,
+    default_controllers,
+    episode_seed,
+    evaluate,
+    run_cell,
+    thresholds_dict,
+)
 
 __all__ = ["OUTCOMES", "CellResult", "EpisodeBatch", "EvalError", "Results", "cell_key", "decimation_for",
            "default_controllers", "episode_seed", "evaluate", "lower_bound_length", "lower_bound_time",

@@ -13,8 +13,16 @@ import pytest
 from smoothturn import cli
 from smoothturn.controllers import Stand
 from smoothturn.controllers import base as ctrl_base
-from smoothturn.eval import (EvalError, default_controllers, evaluate, lower_bound_length, lower_bound_time,
-                             point_mass_time, run_cell, summarize)
+from smoothturn.eval import (
+    EvalError,
+    default_controllers,
+    evaluate,
+    lower_bound_length,
+    lower_bound_time,
+    point_mass_time,
+    run_cell,
+    summarize,
+)
 from smoothturn.sim import SimConfig
 from smoothturn.task import Thresholds
 from smoothturn.tracks import Track, paper_track
@@ -331,6 +339,7 @@ def test_cells_in_worker_processes_give_the_in_process_numbers(tmp_path):
 
 def test_play_video_or_clear_gl_message(tmp_path, monkeypatch):
     import mujoco
+
     from smoothturn.eval.render import RenderError, play
 
     def no_gl(*a, **k):
@@ -350,6 +359,7 @@ def test_play_video_or_clear_gl_message(tmp_path, monkeypatch):
 def test_render_model_adds_display_only_and_steps_like_the_physics_model():
     """The video's meshes, floor texture and lights change nothing the simulation computes."""
     import mujoco
+
     from smoothturn import go2
     from smoothturn.eval.render import build_render_model
     phys, vis = go2.build_mj_model(), build_render_model()

@@ -9,8 +9,14 @@ import pytest
 from smoothturn import go2
 from smoothturn.controllers import make
 from smoothturn.controllers.base import Commands
-from smoothturn.controllers.mpc import (BatchedConvexMPC, LegKinematics, MPCController, MPCControllerConfig,
-                                        UnbatchedMPCController, condense_batch)
+from smoothturn.controllers.mpc import (
+    BatchedConvexMPC,
+    LegKinematics,
+    MPCController,
+    MPCControllerConfig,
+    UnbatchedMPCController,
+    condense_batch,
+)
 from smoothturn.controllers.mpc.reference import TwistReference
 from smoothturn.controllers.mpc.srb import GRAVITY
 from smoothturn.sim import Randomization, SimConfig, Simulation

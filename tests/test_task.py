@@ -5,9 +5,23 @@ import numpy as np
 import pytest
 
 from smoothturn.task import (
-    PAPER_THRESHOLDS, TRAIN_THRESHOLDS, Curriculum, CurriculumConfig, GoalSampler, GoalTracker,
-    SamplerConfig, SeqRewardConfig, Thresholds, base_frame_goals, goal_reached, kernel, pose_error,
-    sequential_goal_reward, sequential_reward, sequential_reward_switch_jump, single_goal_tracking,
+    PAPER_THRESHOLDS,
+    TRAIN_THRESHOLDS,
+    Curriculum,
+    CurriculumConfig,
+    GoalSampler,
+    GoalTracker,
+    SamplerConfig,
+    SeqRewardConfig,
+    Thresholds,
+    base_frame_goals,
+    goal_reached,
+    kernel,
+    pose_error,
+    sequential_goal_reward,
+    sequential_reward,
+    sequential_reward_switch_jump,
+    single_goal_tracking,
     wrap_to_pi,
 )
 

@@ -19,9 +19,20 @@ from tensordict import TensorDict
 from smoothturn import go2
 from smoothturn.rl import obs as obs_mod
 from smoothturn.sim import MotorCommand, Randomization, RobotState, SimConfig, Simulation
-from smoothturn.task import (Curriculum, CurriculumConfig, GoalSampler, GoalTracker, SamplerConfig, SeqRewardConfig,
-                             Thresholds, TRAIN_THRESHOLDS, kernel, pose_error, sequential_reward, single_goal_tracking,
-                             wrap_to_pi)
+from smoothturn.task import (
+    TRAIN_THRESHOLDS,
+    Curriculum,
+    CurriculumConfig,
+    GoalSampler,
+    GoalTracker,
+    SamplerConfig,
+    SeqRewardConfig,
+    Thresholds,
+    pose_error,
+    sequential_reward,
+    single_goal_tracking,
+    wrap_to_pi,
+)
 
 
 @dataclass(frozen=True)
@@ -280,7 +291,7 @@ class NavEnv:
         self.episode_length_buf += 1
         self.step_count += 1
         pose = st.pose_w
-        newly = self.tracker.update(pose, st.planar_speed, st.yaw_rate)
+        self.tracker.update(pose, st.planar_speed, st.yaw_rate)
         tau = np.clip(obs_mod.KP * (q_target - st.joint_pos) - obs_mod.KD * st.joint_vel,
                       -go2.TORQUE_LIMIT, go2.TORQUE_LIMIT)
         fallen = st.fallen
