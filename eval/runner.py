@@ -564,10 +564,10 @@ def evaluate(controllers=None, tracks=None, thresholds=None, episodes: int | Non
             each controller's :func:`default_episodes` (256 for the policies, 64 for the MPCs).
         out_dir: where results, per-episode records and plots go (``None`` = keep in memory). Finished
             cells found there with the same settings are reused, not rerun.
-        jobs: cores; ``None`` = all. With more than one cell to run (and controllers given as specs),
-            cells run in ``jobs`` single-threaded worker processes; one cell alone uses ``jobs``
-            physics threads (batched controllers) or worker processes (unbatched ones). The numbers
-            do not depend on it (episode seeding).
+        jobs: cores; ``None`` = all. With controllers given as specs, cells (or, when there are
+            fewer than two per worker, chunks of the expensive cells' episodes: :func:`_chunks`) run
+            in ``jobs`` single-threaded worker processes; otherwise one cell at a time in this
+            process with ``jobs`` physics threads. The numbers do not depend on it (episode seeding).
         time_limit: episode limit [s] for every track; ``None`` = each track's own
             (:meth:`Track.effective_time_limit`: its file's ``time_limit``, else 10 s for the paper's
             tracks and ``max(10 s, length / 1 m/s + turning / 2 rad/s)`` for others).
@@ -620,8 +620,8 @@ def evaluate(controllers=None, tracks=None, thresholds=None, episodes: int | Non
     results = Results(config, [], out)
     plan = [(th, c, t) for th in th_list for c in controllers for t in track_list]
     from .report import write_plots, write_reports
-    bar = _CostProgress([(_controller_key(c), n_episodes[_controller_key(c)]) for _, c, _ in plan],
-                        {k: _prior_seconds_per_episode(p, max(limits.values())) for k, p in probes.items()}, progress)
+    priors = {k: _prior_seconds_per_episode(p, max(limits.values())) for k, p in probes.items()}
+    bar = _CostProgress([(_controller_key(c), n_episodes[_controller_key(c)]) for _, c, _ in plan], priors, progress)
     todo = []  # (plan index, key, cell dir) of the cells to run
     slots: list[CellResult | None] = [None] * len(plan)
     for n, (th, c, t) in enumerate(plan):
@@ -633,17 +633,13 @@ def evaluate(controllers=None, tracks=None, thresholds=None, episodes: int | Non
         else:
             slots[n] = cell
 
-    def finished(n: int, cell: CellResult | None, key=None, cell_dir=None) -> None:
-        th, c, t = plan[n]
-        ck = _controller_key(c)
-        if cell is None:  # reused from disk
-            bar.cell_done(ck, n_episodes[ck], None)
-        else:
-            bar.cell_done(ck, n_episodes[ck], cell.row["wall_s"])
-            cell.row["cell"] = cell_dir.name if cell_dir is not None else None
-            if cell_dir is not None:
-                _save_cell(cell_dir, key, cell)
-            slots[n] = cell
+    def finished(n: int, cell: CellResult, key: dict, cell_dir: Path | None) -> None:
+        ck = _controller_key(plan[n][1])
+        bar.cell_done(ck, n_episodes[ck], cell.row["wall_s"])
+        cell.row["cell"] = cell_dir.name if cell_dir is not None else None
+        if cell_dir is not None:
+            _save_cell(cell_dir, key, cell)
+        slots[n] = cell
         results.cells = [x for x in slots if x is not None]
         if out is not None:
             write_reports(results, out)
@@ -651,10 +647,14 @@ def evaluate(controllers=None, tracks=None, thresholds=None, episodes: int | Non
     pool = None
     try:
         for n, cell in enumerate(slots):
-            if cell is not None:
-                finished(n, None)
+            if cell is not None:  # reused from disk
+                ck = _controller_key(plan[n][1])
+                bar.cell_done(ck, n_episodes[ck], None, refresh=False)
+        results.cells = [x for x in slots if x is not None]
+        if out is not None and results.cells:
+            write_reports(results, out)
         eps = [n_episodes[_controller_key(plan[n][1])] for n, _, _ in todo]
-        k = _chunks([e * bar.rate[_controller_key(plan[n][1])] for (n, _, _), e in zip(todo, eps)], eps, jobs,
+        k = _chunks([e * priors[_controller_key(plan[n][1])] for (n, _, _), e in zip(todo, eps)], eps, jobs,
                     [16 if probes[_controller_key(plan[n][1])].batched else 1 for n, _, _ in todo])
         cell_pool = jobs > 1 and sum(k) > 1 and all(isinstance(plan[n][1], str) for n, _, _ in todo)
         if cell_pool:
@@ -729,22 +729,23 @@ class _CostProgress:
     def __init__(self, cells: list[tuple[str, int]], priors: dict[str, float], enabled: bool):
         from tqdm.auto import tqdm
 
-        self.cells = list(cells)  # (controller key, episodes) in run order
         self.rate = dict(priors)
+        self.remaining: dict[str, int] = {}  # episodes of cells not finished yet, per controller
+        for k, e in cells:
+            self.remaining[k] = self.remaining.get(k, 0) + e
         self._wall: dict[str, float] = {}  # measured wall seconds and episodes per controller
         self._eps: dict[str, int] = {}
-        self.next_cell = 0
+        self.next_cell = 0  # cells finished, in any order
         self.done_work = 0.0  # estimated seconds of the finished cells, at the rates then known
-        self.cell_work = 0.0  # bar advance inside the running cell
-        self.cell_episodes = 0  # and its episodes reported so far
+        self.cell_episodes = 0  # episodes of the running cell reported through episodes()
         self.episodes_done = 0
-        self.episodes_total = sum(e for _, e in self.cells)
+        self.episodes_total = sum(e for _, e in cells)
         self.bar = tqdm(total=self._total(), unit="s", disable=not enabled, dynamic_ncols=True,
                         bar_format="{desc}: {percentage:3.0f}%|{bar}| [{elapsed}<{remaining}{postfix}]")
         self._postfix()
 
     def _total(self) -> float:
-        rest = sum(e * self.rate[k] for k, e in self.cells[self.next_cell:])
+        rest = sum(e * self.rate[k] for k, e in self.remaining.items())
         return max(self.done_work + rest, 1e-9)
 
     def _postfix(self) -> None:
@@ -755,28 +756,27 @@ class _CostProgress:
 
     def episodes(self, key: str, n: int) -> None:
         """``n`` episodes of the running cell (controller ``key``) finished."""
-        step = n * self.rate[key]
-        self.cell_work += step
         self.cell_episodes += n
         self.episodes_done += n
-        self.bar.update(step)
+        self.bar.update(n * self.rate[key])
         self._postfix()
 
-    def cell_done(self, key: str, episodes: int, wall_s: float | None) -> None:
-        """The next cell in order finished (``wall_s`` its wall time; None when reused from disk)."""
+    def cell_done(self, key: str, episodes: int, wall_s: float | None, refresh: bool = True) -> None:
+        """A cell of controller ``key`` finished (``wall_s`` its wall time; None when reused from disk)."""
         if wall_s is not None and episodes > 0:  # the mean over this controller's cells so far
             self._wall[key] = self._wall.get(key, 0.0) + float(wall_s)
             self._eps[key] = self._eps.get(key, 0) + episodes
             self.rate[key] = max(self._wall[key], 1e-6) / self._eps[key]
         self.episodes_done += episodes - self.cell_episodes  # those not reported through episodes()
         self.done_work += episodes * self.rate[key]
+        self.remaining[key] -= episodes
         self.next_cell += 1
-        self.cell_work = 0.0
         self.cell_episodes = 0
         self.bar.total = self._total()
         self.bar.n = self.done_work
         self._postfix()
-        self.bar.refresh()
+        if refresh:
+            self.bar.refresh()
 
     def close(self) -> None:
         self.bar.close()

@@ -203,33 +203,16 @@ class ChainTrajectory:
     def num_segments(self) -> int:
         return len(self._segments)
 
-    def _eval(self, t: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        tau = float(t) - self.t_start
-        i = int(np.searchsorted(self.segment_end_times - self.t_start, tau, side="left"))
-        i = min(i, len(self._segments) - 1)
-        seg = self._segments[i]
-        local = min(max(tau - seg.t0, 0.0), seg.duration)
-        p, v, a = (np.asarray(x, dtype=float) for x in seg.traj.at_time(local))
-        out = []
-        for x in (p, v, a):
-            y = np.empty(3)
-            y[:2] = seg.rot @ x[:2]
-            y[2] = x[2]
-            out.append(y)
-        if tau > seg.t0 + seg.duration:  # after the end: hold the final pose at rest
-            out[1][:] = 0.0
-            out[2][:] = 0.0
-        return out[0], out[1], out[2]
-
     def at_time(self, t: float) -> Reference:
         """Reference at absolute time ``t`` (s): arrays of shape (3,)."""
-        return Reference(*self._eval(t))
+        ref = self.sample([t])
+        return Reference(ref.pos[0], ref.vel[0], ref.acc[0])
 
     def sample(self, times) -> Reference:
         """Reference at absolute times ``times`` (T,) s: arrays of shape (T, 3).
 
-        The same values as :meth:`at_time` at each time, with one ruckig call per time and the
-        frame rotations done for all times at once (the MPC samples 21 times per solve and env).
+        One ruckig call per time; the frame rotations are done for all times at once (the MPC
+        samples 21 times per solve and env).
         """
         times = np.asarray(times, dtype=float).reshape(-1)
         tau = times - self.t_start

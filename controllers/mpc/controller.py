@@ -271,36 +271,33 @@ class MPCController(Controller):
         cfg = self.cfg
         N, dt = cfg.mpc.horizon, cfg.mpc.dt
         m = cfg.yaw_preview / dt
-        m_int = int(round(m)) if abs(m - round(m)) < 1e-9 else None
+        m_int = int(round(m)) if abs(m - round(m)) < 1e-9 else None  # preview on the horizon's grid
+        steps = N + 1 + (m_int if cfg.yaw_preview > 0 and m_int is not None else 0)
         planar = self._planar_state(state)
         for e in envs:
             planner = self.planners[e]
             if not self.holding[e] and planner is not None:
                 t = float(state.time[e])
                 try:
-                    ref = None
-                    if cfg.yaw_preview > 0 and m_int is not None:  # one sample covers the preview
-                        ref = planner.sample_horizon(t, dt, N + 1 + m_int)
-                    if commands is not None and isinstance(planner, LookaheadPlanner):
-                        now = None if ref is None else Reference(ref.pos[0], ref.vel[0], ref.acc[0])
-                        if planner.update(t, planar[e], int(commands.k[e]), ref_now=now):
-                            ref = None  # replanned: sample the new plan
-                    elif commands is not None and hasattr(planner, "update"):
-                        planner.update(t, planar[e], int(commands.k[e]))
-                        ref = None
-                    if cfg.yaw_preview > 0 and m_int is not None:  # one sample covers the preview
-                        if ref is None:
-                            ref = planner.sample_horizon(t, dt, N + 1 + m_int)
-                        pos, vel = np.array(ref.pos[:N + 1], dtype=float), np.array(ref.vel[:N + 1], dtype=float)
-                        pos[:, 2] = ref.pos[m_int:m_int + N + 1, 2]
-                        vel[:, 2] = ref.vel[m_int:m_int + N + 1, 2]
-                    else:
-                        ref = planner.sample_horizon(t, dt, N + 1)
-                        pos, vel = np.array(ref.pos, dtype=float), np.array(ref.vel, dtype=float)
-                        if cfg.yaw_preview > 0:  # heading leads the planner's yaw (see config)
+                    ref = planner.sample_horizon(t, dt, steps)
+                    if commands is not None and hasattr(planner, "update"):
+                        k = int(commands.k[e])
+                        if isinstance(planner, LookaheadPlanner):  # it can reuse the sample at t
+                            replanned = planner.update(t, planar[e], k,
+                                                       ref_now=Reference(ref.pos[0], ref.vel[0], ref.acc[0]))
+                        else:
+                            replanned = planner.update(t, planar[e], k) is not False
+                        if replanned:
+                            ref = planner.sample_horizon(t, dt, steps)
+                    pos, vel = np.array(ref.pos[:N + 1], dtype=float), np.array(ref.vel[:N + 1], dtype=float)
+                    if cfg.yaw_preview > 0:  # heading leads the planner's yaw (see config)
+                        if m_int is not None:
+                            ahead_pos, ahead_vel = ref.pos[m_int:m_int + N + 1], ref.vel[m_int:m_int + N + 1]
+                        else:
                             ahead = planner.sample_horizon(t + cfg.yaw_preview, dt, N + 1)
-                            pos[:, 2] = np.asarray(ahead.pos, dtype=float)[:, 2]
-                            vel[:, 2] = np.asarray(ahead.vel, dtype=float)[:, 2]
+                            ahead_pos, ahead_vel = ahead.pos, ahead.vel
+                        pos[:, 2] = np.asarray(ahead_pos, dtype=float)[:, 2]
+                        vel[:, 2] = np.asarray(ahead_vel, dtype=float)[:, 2]
                     if not (np.isfinite(pos).all() and np.isfinite(vel).all()):
                         raise FloatingPointError("non-finite reference")
                     self.ref_pos[e], self.ref_vel[e] = pos, vel
