@@ -7,7 +7,9 @@ physics rate of the same envs in the same run.
 from __future__ import annotations
 
 import argparse
+import tempfile
 import time
+from pathlib import Path
 
 import mujoco
 import numpy as np
@@ -29,7 +31,7 @@ def main() -> None:
     args = ap.parse_args()
     env = NavEnv(EnvConfig.for_task(args.task, num_envs=args.envs, sim=SimConfig(nthread=0)))
     ppo = PPOConfig(num_steps_per_env=args.steps, num_learning_epochs=args.epochs, num_mini_batches=args.mini_batches)
-    runner = make_runner(env, ppo)
+    runner = make_runner(env, ppo, Path(tempfile.mkdtemp(prefix="bench_train_")))
     alg = runner.alg
     alg.train_mode()
     obs = env.get_observations()

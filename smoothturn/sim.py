@@ -65,6 +65,13 @@ class MotorCommand:
                 raise ValueError(f"MotorCommand.{f.name} has shape {a.shape}, expected ({num_envs}, 12)") from None
         return tuple(out)
 
+    def torque(self, joint_pos: np.ndarray, joint_vel: np.ndarray) -> np.ndarray:
+        """``(B, 12)`` torque this command gives at the measured ``joint_pos``/``joint_vel``:
+        ``kp (q - q_j) + kd (dq - dq_j) + tau``, clamped to the torque limits [N·m]. (The simulation
+        applies the same law inside MuJoCo at every physics step; this is its one NumPy form.)"""
+        return np.clip(self.kp * (self.q - joint_pos) + self.kd * (self.dq - joint_vel) + self.tau,
+                       -go2.TORQUE_LIMIT, go2.TORQUE_LIMIT)
+
     def finite_mask(self) -> np.ndarray:
         """``(B,)`` True where every field of that env's command is finite."""
         return np.all([np.isfinite(np.asarray(getattr(self, f.name), dtype=float)).reshape(-1, go2.NUM_JOINTS).all(1)
@@ -398,12 +405,3 @@ class Simulation:
             fallen=fallen | self.diverged,
             diverged=self.diverged.copy(),
         )
-
-    def qpos(self) -> np.ndarray:
-        """MuJoCo qpos ``(B, 19)`` (true joint angles, no encoder offset)."""
-        return self.state[:, 1:1 + self.model.nq].copy()
-
-    def qvel(self) -> np.ndarray:
-        """MuJoCo qvel ``(B, 18)``: world-frame linear, body-frame angular base velocity, joints."""
-        nq = self.model.nq
-        return self.state[:, 1 + nq:1 + nq + self.model.nv].copy()

@@ -2,7 +2,7 @@
 
 Everything is numpy, batched over environments first (``B``), SI units and radians. Poses are planar
 ``(x, y, yaw)`` in metres and radians; ``_w`` is the world frame, ``_b`` the robot's yaw frame.
-Equation references are to the SmoothTurn paper (``shared/paper/smoothturn.tex``).
+Equation references are to the SmoothTurn paper ("SmoothTurn: Learning to Turn Smoothly for Agile Navigation with Quadrupedal Robots").
 """
 from __future__ import annotations
 
@@ -65,6 +65,36 @@ class Thresholds:
                 raise ValueError(f"bad thresholds {text!r}: {p!r} must be >= 0 or inf; {usage}")
             values.append(v)
         return cls.from_deg(*values)
+
+    _JSON_KEYS = ("xy", "yaw_deg", "xy_stop", "yaw_stop_deg")
+
+    def to_json(self) -> dict:
+        """``{"xy", "yaw_deg", "xy_stop", "yaw_stop_deg"}`` [m, deg] for files: infinity as the
+        string ``"inf"`` (JSON has no Infinity), values rounded to 9 decimals."""
+        def num(v):
+            v = float(v)
+            return "inf" if math.isinf(v) else round(v, 9)
+        return {"xy": num(self.xy), "yaw_deg": num(math.degrees(self.yaw)),
+                "xy_stop": num(self.xy_stop), "yaw_stop_deg": num(math.degrees(self.yaw_stop))}
+
+    @classmethod
+    def from_json(cls, d: dict) -> "Thresholds":
+        """Inverse of :meth:`to_json`."""
+        try:
+            return cls.from_deg(*(float(d[k]) for k in cls._JSON_KEYS))
+        except (KeyError, TypeError, ValueError):
+            raise ValueError(f"bad thresholds {d!r}: expected keys {list(cls._JSON_KEYS)} with numbers or 'inf'") from None
+
+    @classmethod
+    def from_any(cls, v) -> "Thresholds":
+        """A :class:`Thresholds`, a ``"XY,YAW_DEG,XY_STOP,YAW_STOP_DEG"`` string or a :meth:`to_json` dict."""
+        if isinstance(v, cls):
+            return v
+        if isinstance(v, str):
+            return cls.parse(v)
+        if isinstance(v, dict):
+            return cls.from_json(v)
+        raise ValueError(f"bad thresholds {v!r}: expected 'XY,YAW_DEG,XY_STOP,YAW_STOP_DEG' or a dict")
 
     def label(self) -> str:
         """Human label in the paper's notation, e.g. ``"(0.2, 30°)(0.5, 60°)"``."""

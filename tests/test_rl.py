@@ -1,6 +1,7 @@
 """RL side: observation layout, reward terms, training smoke run, resume, export/load round trip."""
 import json
 import math
+from types import SimpleNamespace
 
 import numpy as np
 import pytest
@@ -60,33 +61,111 @@ def test_controller_observation_matches_training_observation():
     np.testing.assert_allclose(ctrl.observation(st, cmd), expected, atol=1e-6)
 
 
+def _ctx(**kw):
+    """A hand-made reward context: a state namespace plus the fields a term reads."""
+    st = SimpleNamespace(**kw.pop("state", {}))
+    return SimpleNamespace(state=st, **kw)
+
+
 def test_reward_terms_on_hand_made_states():
     q0 = go2.DEFAULT_JOINT_POS[None]
-    assert env_mod.r_torques(np.full((1, 12), 2.0))[0] == pytest.approx(48.0)
-    assert env_mod.r_orientation(np.array([[0.0, 0.0, -1.0]]))[0] == 0.0
-    assert env_mod.r_orientation(np.array([[0.6, 0.0, -0.8]]))[0] == pytest.approx(0.36)
-    # progress: moving straight at the goal at 1.5 m/s → 1.5; away → -1.5; capped at 3
-    pose = np.zeros((3, 3))
-    goal = np.array([[2.0, 0, 0]] * 3)
-    v = np.array([[1.5, 0, 0], [-1.5, 0, 0], [9.0, 0, 0]])
-    np.testing.assert_allclose(env_mod.r_progress(v, pose, goal), [1.5, -1.5, 3.0])
+    assert env_mod.torques(_ctx(tau=np.full((1, 12), 2.0)))[0] == pytest.approx(48.0)
+    assert env_mod.orientation(_ctx(state={"projected_gravity_b": np.array([[0.0, 0.0, -1.0]])}))[0] == 0.0
+    assert env_mod.orientation(_ctx(state={"projected_gravity_b": np.array([[0.6, 0.0, -0.8]])}))[0] == \
+        pytest.approx(0.36)
+    # progress: moving straight at the goal at 1.5 m/s → 1.5; away → -1.5; capped at 3; 0 when done
+    v = np.array([[1.5, 0, 0], [-1.5, 0, 0], [9.0, 0, 0], [1.5, 0, 0]])
+    ctx = _ctx(state={"pose_w": np.zeros((4, 3)), "base_lin_vel_w": v}, goal_w=np.array([[2.0, 0, 0]] * 4),
+               tracker=SimpleNamespace(done=np.array([False, False, False, True])))
+    np.testing.assert_allclose(env_mod.progress(ctx, v_cap=3.0), [1.5, -1.5, 3.0, 0.0])
     # heading progress: turning toward the goal heading at 2 rad/s near the goal → 2; away → -2;
     # farther than 0.5 m → 0 (robot yaw 0.5 rad left of the goal's: turning right reduces it)
-    err = np.array([0.5, 0.5, 0.5, -0.5])
-    np.testing.assert_allclose(env_mod.r_heading_progress(np.array([-2.0, 2.0, -2.0, 9.0]), err,
-                                                          np.array([0.1, 0.1, 0.8, 0.1])), [2.0, -2.0, 0.0, 3.0])
-    # joint limits: 0.1 rad beyond the upper soft limit on one joint
-    lo, hi = np.full(12, -1.0), np.full(12, 1.0)
+    ctx = _ctx(state={"yaw_rate": np.array([-2.0, 2.0, -2.0, 9.0])}, heading_err=np.array([0.5, 0.5, 0.5, -0.5]),
+               d_xy=np.array([0.1, 0.1, 0.8, 0.1]))
+    np.testing.assert_allclose(env_mod.heading_progress(ctx, w_cap=3.0, radius=0.5), [2.0, -2.0, 0.0, 3.0])
+    # joint limits: range ±1, soft 0.9 → ±0.9; one joint at 1.1 is 0.2 beyond
     q = np.zeros((1, 12))
     q[0, 3] = 1.1
-    assert env_mod.r_joint_pos_limits(q, lo, hi)[0] == pytest.approx(0.1)
-    assert env_mod.r_no_contact(np.array([[False] * 4, [True, False, False, False]])).tolist() == [1.0, 0.0]
-    assert env_mod.r_stall(np.array([0.05, 0.05, 1.0]), np.zeros(3), np.array([3.0, 1.0, 3.0])).tolist() == [1, 0, 0]
-    assert env_mod.r_stand(q0 + 0.1, np.array([0.1]), np.array([0.1]))[0] == pytest.approx(1.2)
-    assert env_mod.r_stand(q0 + 0.1, np.array([1.0]), np.array([0.1]))[0] == 0.0
+    ctx = _ctx(state={"joint_pos": q}, joint_range=np.tile([-1.0, 1.0], (12, 1)))
+    assert env_mod.joint_pos_limits(ctx, soft=0.9)[0] == pytest.approx(0.2)
+    contact = np.array([[False] * 4, [True, False, False, False]])
+    assert env_mod.no_contact(_ctx(state={"foot_contact": contact})).tolist() == [1.0, 0.0]
+    ctx = _ctx(state={"planar_speed": np.array([0.05, 0.05, 1.0]), "yaw_rate": np.zeros(3)},
+               d_xy=np.array([3.0, 1.0, 3.0]))
+    assert env_mod.stall(ctx, speed=0.1, yaw_rate=0.1, distance=2.0).tolist() == [1, 0, 0]
+    near = _ctx(state={"joint_pos": q0 + 0.1}, d_xy=np.array([0.1]), heading_err=np.array([-0.1]))
+    far = _ctx(state={"joint_pos": q0 + 0.1}, d_xy=np.array([1.0]), heading_err=np.array([0.1]))
+    assert env_mod.stand(near, radius=0.25, yaw=0.5)[0] == pytest.approx(1.2)
+    assert env_mod.stand(far, radius=0.25, yaw=0.5)[0] == 0.0
     # agility: 4.5 m/s forward toward a far goal → 1; inside 0.5 m → 1; facing away → 0
     vb = np.array([[4.5, 0, 0], [0.0, 0, 0], [4.5, 0, 0]])
-    np.testing.assert_allclose(env_mod.r_agility(vb, np.array([0.0, 0.0, 3.0]), np.array([3.0, 0.2, 3.0])), [1, 1, 0])
+    pose = np.array([[0.0, 0, 0], [0.0, 0, 0], [0.0, 0, np.pi]])
+    goal = np.array([[3.0, 0, 0], [0.2, 0, 0], [3.0, 0, 0]])
+    ctx = _ctx(state={"pose_w": pose, "base_lin_vel_b": vb}, goal_w=goal, d_xy=np.array([3.0, 0.2, 3.0]))
+    np.testing.assert_allclose(env_mod.agility(ctx, v_max=4.5, heading_tol=1.0, radius=0.5), [1, 1, 0])
+
+
+def test_paper_ablation_config_n3_trains(tmp_path):
+    """(N, n) variants are configuration: N = n = 3 builds, observes 3 goals and trains."""
+    cfg = EnvConfig.for_task("smoothturn", num_goals=3, n_lookahead=3, num_envs=4)
+    assert (cfg.num_goals, cfg.n_lookahead, cfg.task) == (3, 3, "smoothturn")
+    assert NavEnv(cfg).get_observations()["policy"].shape == (4, obs_mod.obs_dim(3)) == (4, 56)
+    s = train("smoothturn", tmp_path / "n3", num_envs=8, iterations=1, ppo=SMALL_PPO, nthread=1,
+              env_overrides={"num_goals": 3, "n_lookahead": 3}, print_fn=lambda s: None)
+    meta = json.loads((tmp_path / "n3" / "policy.json").read_text())
+    assert s["iterations"] == 1 and meta["n_lookahead"] == 3 and meta["num_goals"] == 3 and meta["obs_dim"] == 56
+
+
+def upright_bonus(ctx, height: float):
+    """A user's new term for the test below: 1 while the base is above ``height``."""
+    return (ctx.state.base_pos_w[:, 2] > height).astype(float)
+
+
+def test_new_reward_term_is_one_function_and_one_config_entry():
+    base = EnvConfig.for_task("smoothturn", num_envs=4, obs_noise=False)
+    cfg = EnvConfig.from_dict({"rewards": {"upright": {"func": f"{__name__}:upright_bonus", "weight": 2.0,
+                                                       "params": {"height": 0.1}}}}, base=base)
+    assert list(cfg.rewards)[-1] == "upright" and list(cfg.rewards)[:-1] == list(base.rewards)
+    a, b = NavEnv(base), NavEnv(cfg)
+    _, ra, _, _ = a.step(torch.zeros(4, 12))
+    _, rb, _, _ = b.step(torch.zeros(4, 12))
+    # standing robots: the new term adds exactly weight × 1 × dt per step, everything else equal
+    np.testing.assert_allclose(rb.numpy() - ra.numpy(), 2.0 * b.dt, rtol=1e-5)
+    np.testing.assert_allclose(b._episode_sums["upright"], 2.0 * b.dt)
+    # weights and parameters of existing terms are configuration too; 0 switches a term off
+    off = EnvConfig.from_dict({"rewards": {"progress": 0.0, "seq": {"params": {"sigma_g": 2.0}}}}, base=base)
+    assert "progress" not in NavEnv(off).term_names and off.rewards["seq"].params["sigma_g"] == 2.0
+    with pytest.raises(ValueError, match="needs 'func'"):
+        EnvConfig.from_dict({"rewards": {"nope": 1.0}}, base=base)
+    with pytest.raises(ValueError, match="not found"):
+        EnvConfig.from_dict({"rewards": {"x": {"func": f"{__name__}:missing"}}}, base=base)
+
+
+def test_env_config_round_trips_through_its_dict():
+    from smoothturn.task import PAPER_THRESHOLDS
+    for task in ("smoothturn", "baseline"):
+        cfg = EnvConfig.for_task(task, num_goals=3, n_lookahead=2, episode_length_s=12.0,
+                                 threshold_mix=PAPER_THRESHOLDS[:2])
+        d = json.loads(json.dumps(cfg.to_dict(), allow_nan=False))  # through a JSON file
+        assert EnvConfig.from_dict(d) == cfg
+    with pytest.raises(ValueError, match="unknown EnvConfig field"):
+        EnvConfig.from_dict({"num_goal": 3})
+    with pytest.raises(ValueError, match="unknown sampler field"):
+        EnvConfig.from_dict({"sampler": {"hard_len": 1}})
+
+
+def test_training_noise_follows_the_observation_table():
+    noise = obs_mod.noise_scale(2)
+    assert noise.shape == (obs_mod.obs_dim(2),)
+    sl = {}
+    start = 0
+    for name, size in obs_mod.layout(2):
+        sl[name] = noise[start:start + size]
+        start += size
+    np.testing.assert_allclose(sl["base_ang_vel_b"], 0.2 * 0.25)  # 0.2 rad/s, scaled like the gyro term
+    np.testing.assert_allclose(sl["joint_vel"], 1.5 * 0.05)
+    np.testing.assert_allclose(sl["goal_1"], [0.05, 0.05, 0.02], rtol=1e-6)
+    assert not sl["foot_contact"].any() and not sl["last_action"].any() and not sl["time_left"].any()
 
 
 def test_env_rewards_finite_and_falls_terminate():
@@ -131,7 +210,11 @@ def test_train_resume_export_roundtrip(tmp_path):
     assert s2["iterations"] == 3 and s2["samples"] == 3 * 4 * 16
     assert 0.3 <= s2["curriculum_c"] <= 0.4
     rows = (out / "progress.csv").read_text().strip().splitlines()
-    assert len(rows) == 1 + 3
+    assert len(rows) == 1 + 3 and [r.split(",")[0] for r in rows[1:]] == ["1", "2", "3"]
+    # a resumed run keeps its configuration
+    with pytest.raises(ValueError, match="configuration differs"):
+        train("smoothturn", out, num_envs=16, iterations=1, ppo=SMALL_PPO, nthread=1, resume=True,
+              env_overrides={"num_goals": 3}, print_fn=lambda s: None)
     meta = json.loads((out / "policy.json").read_text())
     assert meta["obs_dim"] == 53 and meta["n_lookahead"] == 2 and meta["kp"] == 25.0
     assert (out / "training_curve.png").exists() and (out / "policy.onnx").exists()  # ONNX beside TorchScript

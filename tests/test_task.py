@@ -341,3 +341,14 @@ def test_curriculum_state_roundtrip():
     assert a.update() == b.update()
     with pytest.raises(ValueError):
         Curriculum(CurriculumConfig(window=5)).load_state_dict(a.state_dict())
+
+
+def test_thresholds_file_form_round_trips_with_infinity():
+    th = Thresholds(0.2, math.pi / 6, math.inf, math.pi / 3)
+    d = th.to_json()
+    assert d == {"xy": 0.2, "yaw_deg": 30.0, "xy_stop": "inf", "yaw_stop_deg": 60.0}
+    back = Thresholds.from_json(d)
+    assert back.xy == 0.2 and math.isinf(back.xy_stop) and back.yaw == pytest.approx(math.pi / 6)
+    assert Thresholds.from_any("0.2,30,inf,60") == back == Thresholds.from_any(back)
+    with pytest.raises(ValueError, match="expected keys"):
+        Thresholds.from_json({"xy": 0.2})

@@ -4,14 +4,24 @@ from __future__ import annotations
 
 
 def add_cli(sub) -> None:
-    p = sub.add_parser("train", help="train the SmoothTurn or baseline policy with PPO (rsl-rl)")
-    p.add_argument("--task", choices=["smoothturn", "baseline"], default="smoothturn")
-    p.add_argument("--num-envs", type=int, default=1024)
-    p.add_argument("--iterations", type=int, default=1000, help="PPO iterations to run (more, when resuming)")
-    p.add_argument("--seed", type=int, default=0)
+    p = sub.add_parser("train", help="train the SmoothTurn or baseline policy with PPO (rsl-rl)",
+                       description="Train with rsl-rl's PPO runner. Settings come from the task's defaults, then "
+                                   "--config FILE, then the flags given on the command line. --resume continues "
+                                   "OUT/checkpoint.pt with the run's own configuration.")
+    p.add_argument("--task", choices=["smoothturn", "baseline"], default=None,
+                   help="task (default: the config file's, else smoothturn)")
+    p.add_argument("--config", default=None, metavar="FILE",
+                   help="TOML or JSON: top-level task, [env] (EnvConfig fields, e.g. num_goals, n_lookahead, "
+                        "episode_length_s, thresholds, [env.rewards.NAME] weight/params/func), [ppo] (PPOConfig "
+                        "fields) and [train] (num_envs, iterations, seed); docs/training.md")
+    p.add_argument("--num-envs", type=int, default=None, help="parallel envs (default 1024)")
+    p.add_argument("--iterations", type=int, default=None,
+                   help="PPO iterations to run (more, when resuming; default 1000)")
+    p.add_argument("--seed", type=int, default=None, help="seed of the envs and the initial weights (default 0)")
     p.add_argument("--out", default=None, help="run directory (default runs/<task>)")
     p.add_argument("--resume", action="store_true", help="continue from OUT/checkpoint.pt")
-    p.add_argument("--save-every", type=float, default=180.0, help="checkpoint interval [s]")
+    p.add_argument("--save-every", type=int, default=None, metavar="ITERATIONS",
+                   help="iterations between checkpoints (rsl-rl's save_interval; default 50)")
     p.add_argument("--max-minutes", type=float, default=None, help="stop (and export) after this wall time")
     p.add_argument("--threads", type=int, default=0, help="physics threads (0 = all cores)")
     p.add_argument("--torch-threads", type=int, default=None)
@@ -32,30 +42,74 @@ def add_cli(sub) -> None:
     e.set_defaults(func=_export_cli)
 
 
+def read_config(path: str) -> dict:
+    """A training config file (TOML by suffix ``.toml``, else JSON) as a dict with only the keys
+    ``task``, ``env``, ``ppo`` and ``train``."""
+    import json
+    from pathlib import Path
+
+    from smoothturn.cli import UserError
+
+    p = Path(path)
+    try:
+        text = p.read_text(encoding="utf-8")
+    except OSError as exc:
+        raise UserError(f"--config: cannot read {p} ({exc.strerror})") from None
+    try:
+        if p.suffix == ".toml":
+            try:
+                import tomllib
+            except ModuleNotFoundError:  # Python 3.10
+                raise UserError(f"--config {p}: TOML needs Python >= 3.11; write the same keys as JSON") from None
+            d = tomllib.loads(text)
+        else:
+            d = json.loads(text)
+    except ValueError as exc:  # TOMLDecodeError and JSONDecodeError are ValueErrors
+        raise UserError(f"--config {p}: {exc}") from None
+    if not isinstance(d, dict):
+        raise UserError(f"--config {p}: expected a table/object at the top level")
+    bad = sorted(set(d) - {"task", "env", "ppo", "train"})
+    if bad:
+        raise UserError(f"--config {p}: unknown section(s) {bad}; expected task, [env], [ppo], [train]")
+    train_bad = sorted(set(d.get("train", {})) - {"num_envs", "iterations", "seed"})
+    if train_bad:
+        raise UserError(f"--config {p}: unknown [train] key(s) {train_bad}; expected num_envs, iterations, seed")
+    return d
+
+
 def _cli(args) -> int:
     from smoothturn.cli import UserError
-    from smoothturn.rl.train import train
-
-    out = args.out or f"runs/{args.task}"
+    from smoothturn.rl.train import PPOConfig, train
     from smoothturn.task import Thresholds
 
-    overrides = {}
-    if args.thresholds:
-        try:
-            overrides["thresholds"] = Thresholds.parse(args.thresholds)
-        except ValueError as exc:
-            raise UserError(f"--thresholds: {exc}") from None
-    if args.threshold_mix:
-        try:
-            overrides["threshold_mix"] = tuple(Thresholds.parse(t) for t in args.threshold_mix.split(";") if t.strip())
-        except ValueError as exc:
-            raise UserError(f"--threshold-mix: {exc}") from None
+    cfg = read_config(args.config) if args.config else {}
+    task = args.task or cfg.get("task", "smoothturn")
+    if task not in ("smoothturn", "baseline"):
+        raise UserError(f"--config: unknown task {task!r}; expected smoothturn or baseline")
+    run = {"num_envs": 1024, "iterations": 1000, "seed": 0, **cfg.get("train", {})}
+    for k in run:
+        if getattr(args, k) is not None:
+            run[k] = getattr(args, k)
+    overrides = dict(cfg.get("env", {}))
     try:
-        summary = train(args.task, out, num_envs=args.num_envs, iterations=args.iterations, seed=args.seed,
-                        resume=args.resume, save_every_s=args.save_every, nthread=args.threads,
-                        torch_threads=args.torch_threads, max_minutes=args.max_minutes, env_overrides=overrides,
+        if args.thresholds:
+            overrides["thresholds"] = Thresholds.parse(args.thresholds)
+        if args.threshold_mix:
+            overrides["threshold_mix"] = tuple(Thresholds.parse(t) for t in args.threshold_mix.split(";")
+                                               if t.strip())
+    except ValueError as exc:
+        raise UserError(f"--thresholds/--threshold-mix: {exc}") from None
+    ppo_d = dict(cfg.get("ppo", {}))
+    if args.save_every is not None:
+        ppo_d["save_interval"] = args.save_every
+    out = args.out or f"runs/{task}"
+    try:
+        ppo = PPOConfig.from_dict(ppo_d)
+        summary = train(task, out, num_envs=run["num_envs"], iterations=run["iterations"], seed=run["seed"],
+                        resume=args.resume, ppo=ppo, nthread=args.threads, torch_threads=args.torch_threads,
+                        max_minutes=args.max_minutes, env_overrides=overrides,
                         print_fn=lambda s: print(s, flush=True))
-    except FileNotFoundError as exc:
+    except (FileNotFoundError, ValueError) as exc:
         raise UserError(str(exc)) from None
     print(f"done: {summary['iterations']} iterations, {summary['samples'] / 1e6:.2f} M samples, "
           f"{summary['wall_time_s'] / 60:.1f} min; exported {out}/policy.pt and policy.onnx")

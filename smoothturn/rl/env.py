@@ -2,15 +2,17 @@
 
 One control step, top to bottom (:meth:`NavEnv.step`): action → joint targets → ``MotorCommand``
 → ``Simulation.step`` (decimation 4 at dt 0.005: 50 Hz) → goal tracker update (reach conditions)
-→ reward terms (each a small function below, weights in :class:`RewardWeights`) → terminations
+→ reward terms (one function each below, weight and parameters in ``EnvConfig.rewards``) → terminations
 (falls) and timeouts → resets with fresh goals from the sampler at the curriculum's level →
 observations (:mod:`smoothturn.rl.obs`).
 """
 from __future__ import annotations
 
-import math
+import importlib
 import time
-from dataclasses import asdict, astuple, dataclass, field
+from collections.abc import Callable, Mapping
+from dataclasses import asdict, astuple, dataclass, field, fields, replace
+from typing import Any
 
 import numpy as np
 import torch
@@ -35,68 +37,221 @@ from smoothturn.task import (
 )
 
 
-@dataclass(frozen=True)
-class RewardWeights:
-    """Reward weights per second (each term is multiplied by the control dt, as legged_gym/ABS).
+# ----------------------------------------------------------------------------- reward terms
+@dataclass
+class RewardContext:
+    """What a reward term may read at one control step, after the physics and the goal update.
 
-    Task terms: ``seq`` is SmoothTurn's sequential goal-reaching reward (paper Eq. 3; weight ours).
-    ``progress`` (ours, not in the paper) rewards velocity toward the current goal: a shaping term
-    that makes the tiny CPU budget (≈ 1/10 of the paper's samples) enough; set 0 for the paper's
-    reward. Both policies get it (the baseline with ABS's terms alone stood still 2 m short of the
-    goal, its stall penalty's edge, for 4 M samples). ``stand`` is ABS's −10 cut to −1: the Go2 at
-    kp 25 cannot hold the default pose still (it tips backwards), so any stable stance at the goal
-    deviates from it; at −10 the SmoothTurn policy run in the baseline env paid −266 per episode in
-    ``stand`` against +219 from the goal terms, so reaching the goal early lost reward.
-    The baseline's ``progress`` is 5, not 2: ABS's only ungated drive (agility, 10 × v/4.5) plus
-    progress 2 paid ≈ 4 /s per m/s toward the goal, about what walking cost in regularization, so
-    with ``only_positive_rewards`` the policy stood still for 3 M samples (the gated goal terms
-    6 s later are discounted by 0.99^300 ≈ 0.05); 5 gives ≈ 7 /s per m/s, the drive SmoothTurn
-    gets from its sequential reward plus progress.
-    ``heading_progress`` (ours, baseline only): the rate at which the heading error shrinks within
-    0.5 m of the goal, the heading counterpart of ``progress``. With ABS's heading term alone
-    (ρ_1(Δψ), gated to the last 2 s; flat at large errors) the baseline stopped on the goal
-    position facing 135° away (median, 11 M samples), and its curriculum never left c = 0.
-    Baseline terms follow ABS's legged_gym config (DESIGN.md): ``pos_soft``, ``pos_tight``,
-    ``heading``, ``agility``, ``stall``, ``stand``. Regularization (both policies, ABS values):
-    torques, joint vel/acc, action rate, base z velocity, roll/pitch rates, orientation, joint
-    position/velocity/torque soft limits, no-foot-in-contact, and ``termination`` on a fall.
+    Arrays are batch-first over the ``B`` envs; ``pose_w`` is (x, y, yaw) [m, rad] and
+    ``heading_err`` is robot yaw − current goal yaw, wrapped to (−π, π].
     """
 
-    seq: float = 0.0
-    progress: float = 0.0
-    heading_progress: float = 0.0
-    pos_soft: float = 0.0
-    pos_tight: float = 0.0
-    heading: float = 0.0
-    agility: float = 0.0
-    stall: float = 0.0
-    stand: float = 0.0
-    torques: float = -5e-4
-    joint_vel: float = -5e-4
-    joint_acc: float = -2e-7
-    action_rate: float = -0.01
-    lin_vel_z: float = -2.0
-    ang_vel_xy: float = -0.05
-    orientation: float = -20.0
-    joint_pos_limits: float = -20.0
-    joint_vel_limits: float = -20.0
-    torque_limits: float = -20.0
-    no_contact: float = -20.0
-    termination: float = -100.0
+    state: RobotState
+    tau: np.ndarray  #: (B, 12) PD torque of this step's command at the new state [N·m]
+    fallen: np.ndarray  #: (B,) bool
+    actions: np.ndarray  #: (B, 12) this step's (clipped) actions
+    last_actions: np.ndarray  #: (B, 12)
+    last_dq: np.ndarray  #: (B, 12) joint velocities one control step earlier [rad/s]
+    dt: float  #: control step [s]
+    tracker: GoalTracker
+    goal_w: np.ndarray  #: (B, 3) current goal
+    d_xy: np.ndarray  #: (B,) distance to the current goal [m]
+    heading_err: np.ndarray  #: (B,) [rad]
+    t_left: np.ndarray  #: (B,) remaining episode time [s]
+    joint_range: np.ndarray  #: (12, 2) hard joint limits [rad]
 
-    @classmethod
-    def smoothturn(cls) -> "RewardWeights":
-        return cls(seq=10.0, progress=2.0)
 
-    @classmethod
-    def baseline(cls) -> "RewardWeights":
-        return cls(pos_soft=60.0, pos_tight=60.0, heading=30.0, agility=10.0, stall=-20.0, stand=-1.0, progress=5.0,
-                   heading_progress=5.0)
+# Each term maps a RewardContext (and its parameters) to (B,) per-second values; the env adds
+# weight × value × dt. Task terms first, then regularization (legged_gym / ABS forms).
+
+def seq(ctx, lambda_theta: float, sigma_theta: float, sigma_g: float):
+    """SmoothTurn's sequential goal-reaching reward (paper Eqs. 4-6), in (0, 1]."""
+    e = pose_error(ctx.d_xy, np.abs(ctx.heading_err), lambda_theta, sigma_theta)
+    return sequential_reward(ctx.tracker.k, ctx.tracker.num_goals, e, sigma_g)
+
+
+def progress(ctx, v_cap: float):
+    """Planar velocity toward the current goal [m/s], clipped to ±``v_cap``; 0 once all goals are reached."""
+    pose, goal = ctx.state.pose_w, ctx.goal_w
+    d = goal[:, :2] - pose[:, :2]
+    u = d / np.maximum(np.linalg.norm(d, axis=1, keepdims=True), 1e-6)
+    rate = np.clip(np.sum(ctx.state.base_lin_vel_w[:, :2] * u, axis=1), -v_cap, v_cap)
+    return np.where(ctx.tracker.done, 0.0, rate)
+
+
+def heading_progress(ctx, w_cap: float, radius: float):
+    """Rate at which ``|heading_err|`` shrinks [rad/s], clipped to ±``w_cap``, within ``radius`` m
+    of the goal; 0 farther away."""
+    rate = np.clip(-np.sign(ctx.heading_err) * ctx.state.yaw_rate, -w_cap, w_cap)
+    return np.where(ctx.d_xy < radius, rate, 0.0)
+
+
+def goal_position(ctx, sigma: float, gate_s: float):
+    """ABS position tracking ``ρ_σ(d_xy)`` in the last ``gate_s`` seconds, ÷ ``gate_s`` (paper Eq. 1)."""
+    return single_goal_tracking(ctx.d_xy, sigma, ctx.t_left, gate_s)
+
+
+def goal_heading(ctx, sigma: float, gate_s: float, within: float):
+    """ABS heading tracking ``ρ_σ(|Δθ|)`` in the last ``gate_s`` seconds, only within ``within`` m."""
+    return single_goal_tracking(np.abs(ctx.heading_err), sigma, ctx.t_left, gate_s) * (ctx.d_xy < within)
+
+
+def agility(ctx, v_max: float, heading_tol: float, radius: float):
+    """ABS: forward speed / ``v_max`` while the goal's bearing is within ``heading_tol`` rad and
+    d > ``radius``; 1 inside ``radius``."""
+    pose, goal = ctx.state.pose_w, ctx.goal_w
+    bearing = wrap_to_pi(np.arctan2(goal[:, 1] - pose[:, 1], goal[:, 0] - pose[:, 0]) - pose[:, 2])
+    far = np.clip(ctx.state.base_lin_vel_b[:, 0], 0, None) / v_max * (np.abs(bearing) < heading_tol)
+    return np.where(ctx.d_xy > radius, far, 1.0)
+
+
+def stall(ctx, speed: float, yaw_rate: float, distance: float):
+    """ABS: 1 when slower than ``speed`` and ``yaw_rate`` while farther than ``distance`` from the goal."""
+    st = ctx.state
+    return ((st.planar_speed < speed) & (np.abs(st.yaw_rate) < yaw_rate) & (ctx.d_xy > distance)).astype(float)
+
+
+def stand(ctx, radius: float, yaw: float):
+    """ABS: joint pose error from the default pose when at the goal (d < ``radius``, |Δθ| < ``yaw``)."""
+    near = (ctx.d_xy < radius) & (np.abs(ctx.heading_err) < yaw)
+    return np.sum(np.abs(ctx.state.joint_pos - go2.DEFAULT_JOINT_POS), axis=1) * near
+
+
+def torques(ctx):
+    """Sum of squared joint torques [N²m²]."""
+    return np.sum(ctx.tau ** 2, axis=1)
+
+
+def joint_vel(ctx):
+    """Sum of squared joint velocities."""
+    return np.sum(ctx.state.joint_vel ** 2, axis=1)
+
+
+def joint_acc(ctx):
+    """Sum of squared joint accelerations (finite difference over one control step)."""
+    return np.sum(((ctx.state.joint_vel - ctx.last_dq) / ctx.dt) ** 2, axis=1)
+
+
+def action_rate(ctx):
+    """Sum of squared action changes."""
+    return np.sum((ctx.actions - ctx.last_actions) ** 2, axis=1)
+
+
+def lin_vel_z(ctx):
+    """Squared vertical base velocity."""
+    return ctx.state.base_lin_vel_b[:, 2] ** 2
+
+
+def ang_vel_xy(ctx):
+    """Squared roll and pitch rates."""
+    return np.sum(ctx.state.base_ang_vel_b[:, :2] ** 2, axis=1)
+
+
+def orientation(ctx):
+    """Squared horizontal components of projected gravity (tilt)."""
+    return np.sum(ctx.state.projected_gravity_b[:, :2] ** 2, axis=1)
+
+
+def joint_pos_limits(ctx, soft: float):
+    """Radians beyond the soft joint limits (the middle ``soft`` fraction of each joint's range)."""
+    lo, hi = ctx.joint_range[:, 0], ctx.joint_range[:, 1]
+    mid, half = (lo + hi) / 2, (hi - lo) / 2
+    q = ctx.state.joint_pos
+    return np.sum(np.clip(mid - soft * half - q, 0, None) + np.clip(q - (mid + soft * half), 0, None), axis=1)
+
+
+def joint_vel_limits(ctx, soft: float):
+    """rad/s beyond ``soft`` × the joint speed limits."""
+    return np.sum(np.clip(np.abs(ctx.state.joint_vel) - soft * go2.VELOCITY_LIMIT, 0, None), axis=1)
+
+
+def torque_limits(ctx, soft: float):
+    """N·m beyond ``soft`` × the torque limits."""
+    return np.sum(np.clip(np.abs(ctx.tau) - soft * go2.TORQUE_LIMIT, 0, None), axis=1)
+
+
+def no_contact(ctx):
+    """1 when no foot touches the ground."""
+    return (~ctx.state.foot_contact.any(axis=1)).astype(float)
+
+
+def termination(ctx):
+    """1 on a fall."""
+    return ctx.fallen.astype(float)
+
+
+@dataclass(frozen=True)
+class RewardTerm:
+    """One reward term: ``weight × func(ctx, **params) × dt`` per control step.
+
+    ``func`` is a callable or its ``"module:name"`` (imported at once); weights are per second (legged_gym/ABS
+    convention); a weight of 0 switches the term off. ``clip=False`` keeps the term out of
+    ``only_positive_rewards``' clip at 0 (the fall penalty must stay negative).
+    """
+
+    func: Callable
+    weight: float
+    params: Mapping[str, Any] = field(default_factory=dict)
+    clip: bool = True
+
+    def __post_init__(self):
+        if isinstance(self.func, str):  # "module:name" from a config file
+            module, _, name = self.func.partition(":")
+            try:
+                func = getattr(importlib.import_module(module), name)
+            except (ImportError, AttributeError, ValueError) as exc:
+                raise ValueError(f"reward function {self.func!r} not found ({exc}); expected 'module:function'") \
+                    from None
+            object.__setattr__(self, "func", func)
+        if not callable(self.func):
+            raise ValueError(f"reward function {self.func!r} is not callable")
+
+    def to_dict(self) -> dict:
+        return {"func": f"{self.func.__module__}:{self.func.__qualname__}", "weight": self.weight, "params": dict(self.params), "clip": self.clip}
+
+
+_SEQ = SeqRewardConfig()
+#: Regularization shared by both policies (ABS's values), in this order after the task terms.
+REGULARIZATION = {
+    "torques": RewardTerm(torques, -5e-4),
+    "joint_vel": RewardTerm(joint_vel, -5e-4),
+    "joint_acc": RewardTerm(joint_acc, -2e-7),
+    "action_rate": RewardTerm(action_rate, -0.01),
+    "lin_vel_z": RewardTerm(lin_vel_z, -2.0),
+    "ang_vel_xy": RewardTerm(ang_vel_xy, -0.05),
+    "orientation": RewardTerm(orientation, -20.0),
+    "joint_pos_limits": RewardTerm(joint_pos_limits, -20.0, {"soft": 0.95}),
+    "joint_vel_limits": RewardTerm(joint_vel_limits, -20.0, {"soft": 0.9}),
+    "torque_limits": RewardTerm(torque_limits, -20.0, {"soft": 0.85}),
+    "no_contact": RewardTerm(no_contact, -20.0),
+    "termination": RewardTerm(termination, -100.0, clip=False),
+}
+#: SmoothTurn: the paper's sequential reward (weight ours) plus our ``progress`` shaping term
+#: (docs/training.md gives the reasons and the measurements behind every weight that is not ABS's).
+SMOOTHTURN_REWARDS = {
+    "seq": RewardTerm(seq, 10.0, asdict(_SEQ)),
+    "progress": RewardTerm(progress, 2.0, {"v_cap": 3.0}),
+    **REGULARIZATION,
+}
+#: The single-goal baseline: ABS's terms (``goal_position`` twice: soft and tight; heading,
+#: agility, stall, stand) plus ``progress`` and ``heading_progress`` (ours; docs/training.md).
+BASELINE_REWARDS = {
+    "progress": RewardTerm(progress, 5.0, {"v_cap": 3.0}),
+    "heading_progress": RewardTerm(heading_progress, 5.0, {"w_cap": 3.0, "radius": 0.5}),
+    "pos_soft": RewardTerm(goal_position, 60.0, {"sigma": 2.0, "gate_s": 2.0}),
+    "pos_tight": RewardTerm(goal_position, 60.0, {"sigma": 0.5, "gate_s": 1.0}),
+    "heading": RewardTerm(goal_heading, 30.0, {"sigma": 1.0, "gate_s": 2.0, "within": 2.0}),
+    "agility": RewardTerm(agility, 10.0, {"v_max": 4.5, "heading_tol": 1.0, "radius": 0.5}),
+    "stall": RewardTerm(stall, -20.0, {"speed": 0.1, "yaw_rate": 0.1, "distance": 2.0}),
+    "stand": RewardTerm(stand, -1.0, {"radius": 0.25, "yaw": 0.5}),
+    **REGULARIZATION,
+}
 
 
 @dataclass(frozen=True)
 class EnvConfig:
-    """Everything that defines a training task; variants (n, N, thresholds, λ_θ) need no code."""
+    """Everything that defines a training task. Variants are configuration: build them with
+    :meth:`for_task` overrides, ``dataclasses.replace`` or :meth:`from_dict` (a config file)."""
 
     task: str = "smoothturn"  #: "smoothturn" (sequential reward) or "baseline" (ABS single goal)
     num_envs: int = 1024
@@ -105,134 +260,101 @@ class EnvConfig:
     episode_length_s: float = 8.0
     thresholds: Thresholds = TRAIN_THRESHOLDS
     #: Optional extra threshold settings: when non-empty, each episode draws its reach thresholds
-    #: uniformly from ``(thresholds,) + threshold_mix`` (ours, not the paper's: the paper trains at
-    #: ``thresholds`` alone and evaluates at relaxed settings, where the goal switches while the
-    #: robot is still 0.2-0.5 m away and turning; see docs/training.md).
+    #: uniformly from ``(thresholds,) + threshold_mix`` (ours, not the paper's; docs/training.md).
     threshold_mix: tuple = ()
-    seq_reward: SeqRewardConfig = SeqRewardConfig()
-    rewards: RewardWeights = field(default_factory=RewardWeights.smoothturn)
+    #: Reward terms by name, summed in this order (see :class:`RewardTerm`).
+    rewards: Mapping[str, RewardTerm] = field(default_factory=lambda: dict(SMOOTHTURN_REWARDS))
     sampler: SamplerConfig = SamplerConfig()
     curriculum: CurriculumConfig = CurriculumConfig()
     curriculum_every: int = 24  #: control steps between curriculum updates
     sim: SimConfig = SimConfig(nthread=0)
     randomization: Randomization = field(default_factory=Randomization.training)
-    obs_noise: bool = True  #: ABS/legged_gym uniform noise on the actor observation
+    obs_noise: bool = True  #: ABS/legged_gym uniform noise on the actor observation (smoothturn.rl.obs)
     action_clip: float = 5.0
-    #: legged_gym's ``only_positive_rewards``: clip the step reward (all terms but termination) at 0
-    #: from below, so that ending an episode early never pays. On for the baseline, whose ABS task
-    #: terms are time-gated and leave early episodes with only penalties (without it the policy
-    #: learned to fall at once).
+    #: legged_gym's ``only_positive_rewards``: clip the step reward (all terms with ``clip=True``)
+    #: at 0 from below, so that ending an episode early never pays (on for the baseline, whose ABS
+    #: task terms are time-gated; docs/training.md).
     only_positive_rewards: bool = False
-    soft_joint_pos_limit: float = 0.95
-    soft_joint_vel_limit: float = 0.9
-    soft_torque_limit: float = 0.85
     seed: int = 0
 
     @classmethod
     def for_task(cls, task: str, **overrides) -> "EnvConfig":
+        """The task's defaults (the paper's N, n and reward), then ``overrides`` (any field)."""
         if task == "smoothturn":
-            return cls(task="smoothturn", num_goals=2, n_lookahead=2, rewards=RewardWeights.smoothturn(), **overrides)
-        if task == "baseline":
-            overrides.setdefault("only_positive_rewards", True)
-            return cls(task="baseline", num_goals=1, n_lookahead=1, rewards=RewardWeights.baseline(), **overrides)
-        raise ValueError(f"unknown task {task!r}: expected 'smoothturn' or 'baseline'")
+            base = cls(task="smoothturn", num_goals=2, n_lookahead=2, rewards=dict(SMOOTHTURN_REWARDS))
+        elif task == "baseline":
+            base = cls(task="baseline", num_goals=1, n_lookahead=1, rewards=dict(BASELINE_REWARDS),
+                       only_positive_rewards=True)
+        else:
+            raise ValueError(f"unknown task {task!r}: expected 'smoothturn' or 'baseline'")
+        return replace(base, **overrides)
 
     def to_dict(self) -> dict:
-        d = asdict(self)
-        def enc(th):
-            return {k: (v if math.isfinite(v) else "inf") for k, v in th.items()}
-        d["thresholds"] = enc(d["thresholds"])
-        d["threshold_mix"] = [enc(asdict(t)) for t in self.threshold_mix]
+        """JSON-ready: thresholds as :meth:`Thresholds.to_json`, reward functions as "module:name"."""
+        d = {f.name: getattr(self, f.name) for f in fields(self)}
+        for k in ("sampler", "curriculum", "sim", "randomization"):
+            d[k] = asdict(d[k])
+        d["thresholds"] = self.thresholds.to_json()
+        d["threshold_mix"] = [t.to_json() for t in self.threshold_mix]
+        d["rewards"] = {name: term.to_dict() for name, term in self.rewards.items()}
         return d
 
-
-# ----------------------------------------------------------------------------- reward terms
-# Each term returns (B,) per-second values; the env multiplies by weight × dt.
-
-def r_torques(tau):
-    """Sum of squared joint torques [N²m²]."""
-    return np.sum(tau ** 2, axis=1)
-
-
-def r_joint_vel(dq):
-    """Sum of squared joint velocities."""
-    return np.sum(dq ** 2, axis=1)
-
-
-def r_joint_acc(dq, dq_prev, dt):
-    """Sum of squared joint accelerations (finite difference over one control step)."""
-    return np.sum(((dq - dq_prev) / dt) ** 2, axis=1)
-
-
-def r_action_rate(a, a_prev):
-    """Sum of squared action changes."""
-    return np.sum((a - a_prev) ** 2, axis=1)
-
-
-def r_lin_vel_z(v_b):
-    """Squared vertical base velocity."""
-    return v_b[:, 2] ** 2
-
-
-def r_ang_vel_xy(w_b):
-    """Squared roll and pitch rates."""
-    return np.sum(w_b[:, :2] ** 2, axis=1)
+    @classmethod
+    def from_dict(cls, d: Mapping[str, Any], base: "EnvConfig | None" = None) -> "EnvConfig":
+        """``base`` (default: ``for_task(d["task"])``) with the fields in ``d`` replaced. Nested
+        configs take partial dicts; thresholds take "XY,YAW_DEG,XY_STOP,YAW_STOP_DEG" or
+        :meth:`Thresholds.to_json` dicts; ``rewards`` maps a term name to a weight or to
+        ``{"weight", "params", "func", "clip"}`` (merged onto the base's term; a new name needs
+        ``func``). Unknown keys are an error."""
+        d = dict(d)
+        base = base or cls.for_task(d.get("task", "smoothturn"))
+        names = {f.name for f in fields(cls)}
+        unknown = sorted(set(d) - names)
+        if unknown:
+            raise ValueError(f"unknown EnvConfig field(s) {unknown}; known: {sorted(names)}")
+        out = {}
+        for k, v in d.items():
+            cur = getattr(base, k)
+            if k == "thresholds":
+                out[k] = Thresholds.from_any(v)
+            elif k == "threshold_mix":
+                out[k] = tuple(Thresholds.from_any(t) for t in v)
+            elif k == "rewards":
+                out[k] = _merge_rewards(cur, v)
+            elif k in ("sampler", "curriculum", "sim", "randomization"):
+                out[k] = _replace_nested(cur, v, k)
+            else:
+                out[k] = v
+        return replace(base, **out)
 
 
-def r_orientation(g_b):
-    """Squared horizontal components of projected gravity (tilt)."""
-    return np.sum(g_b[:, :2] ** 2, axis=1)
+def _replace_nested(cur, v: Mapping, where: str):
+    known = {f.name: f for f in fields(cur)}
+    bad = sorted(set(v) - set(known))
+    if bad:
+        raise ValueError(f"unknown {where} field(s) {bad}; known: {sorted(known)}")
+    return replace(cur, **{k: (tuple(x) if isinstance(x, list) else x) for k, x in v.items()})
 
 
-def r_joint_pos_limits(q, lo, hi):
-    """Radians beyond the soft joint position limits."""
-    return np.sum(np.clip(lo - q, 0, None) + np.clip(q - hi, 0, None), axis=1)
-
-
-def r_joint_vel_limits(dq, limit):
-    """rad/s beyond the soft joint speed limits."""
-    return np.sum(np.clip(np.abs(dq) - limit, 0, None), axis=1)
-
-
-def r_torque_limits(tau, limit):
-    """N·m beyond the soft torque limits."""
-    return np.sum(np.clip(np.abs(tau) - limit, 0, None), axis=1)
-
-
-def r_no_contact(contact):
-    """1 when no foot touches the ground."""
-    return (~contact.any(axis=1)).astype(float)
-
-
-def r_progress(vel_w, pose_w, goal_w, v_cap=3.0):
-    """Planar velocity toward the current goal [m/s], clipped to [-v_cap, v_cap]."""
-    d = goal_w[:, :2] - pose_w[:, :2]
-    u = d / np.maximum(np.linalg.norm(d, axis=1, keepdims=True), 1e-6)
-    return np.clip(np.sum(vel_w[:, :2] * u, axis=1), -v_cap, v_cap)
-
-
-def r_heading_progress(yaw_rate, heading_err, d_xy, w_cap=3.0, radius=0.5):
-    """Rate at which ``|heading_err|`` (robot yaw − goal yaw, wrapped) shrinks [rad/s], clipped to
-    ±``w_cap``, within ``radius`` m of the goal; 0 farther away."""
-    rate = np.clip(-np.sign(heading_err) * yaw_rate, -w_cap, w_cap)
-    return np.where(d_xy < radius, rate, 0.0)
-
-
-def r_agility(v_b, heading_err, d_xy):
-    """ABS: forward speed / 4.5 while heading roughly to the goal and d > 0.5 m; 1 inside 0.5 m."""
-    far = np.clip(v_b[:, 0], 0, None) / 4.5 * (np.abs(heading_err) < 1.0)
-    return np.where(d_xy > 0.5, far, 1.0)
-
-
-def r_stall(speed, yaw_rate, d_xy):
-    """ABS: 1 when nearly still while more than 2 m from the goal."""
-    return ((speed < 0.1) & (np.abs(yaw_rate) < 0.1) & (d_xy > 2.0)).astype(float)
-
-
-def r_stand(q, d_xy, d_theta):
-    """ABS: joint pose error from the standing pose when at the goal (d < 0.25 m, |Δθ| < 0.5)."""
-    near = (d_xy < 0.25) & (d_theta < 0.5)
-    return np.sum(np.abs(q - go2.DEFAULT_JOINT_POS), axis=1) * near
+def _merge_rewards(cur: Mapping[str, RewardTerm], new: Mapping[str, Any]) -> dict:
+    out = dict(cur)
+    for name, spec in new.items():
+        if not isinstance(spec, Mapping):
+            spec = {"weight": spec}
+        bad = sorted(set(spec) - {"func", "weight", "params", "clip"})
+        if bad:
+            raise ValueError(f"reward {name!r}: unknown key(s) {bad}; expected func, weight, params, clip")
+        if name in out:
+            old = out[name]
+            out[name] = RewardTerm(spec.get("func", old.func), float(spec.get("weight", old.weight)),
+                                   {**old.params, **spec.get("params", {})}, bool(spec.get("clip", old.clip)))
+        elif "func" in spec:
+            out[name] = RewardTerm(spec["func"], float(spec.get("weight", 1.0)), dict(spec.get("params", {})),
+                                   bool(spec.get("clip", True)))
+        else:
+            raise ValueError(f"reward {name!r}: a new term needs 'func' ('module:function'); "
+                             f"known terms: {sorted(out)}")
+    return out
 
 
 class NavEnv:
@@ -260,12 +382,14 @@ class NavEnv:
         self.last_dq = np.zeros((B, 12))
         self.last_contact = np.zeros((B, 4), dtype=bool)
         self.step_count = 0
-        lo, hi = self.sim.model.jnt_range[1:, 0], self.sim.model.jnt_range[1:, 1]
-        mid, half = (lo + hi) / 2, (hi - lo) / 2
-        self.soft_lo = mid - cfg.soft_joint_pos_limit * half
-        self.soft_hi = mid + cfg.soft_joint_pos_limit * half
-        self.term_names = [k for k, w in asdict(cfg.rewards).items() if w != 0.0]
+        self._physics_time = 0.0
+        self.joint_range = self.sim.model.jnt_range[1:].copy()
+        #: (name, weight, function, params, clip) of the active (non-zero weight) reward terms
+        self.reward_terms = [(k, t.weight, t.func, dict(t.params), t.clip) for k, t in cfg.rewards.items()
+                             if t.weight != 0.0]
+        self.term_names = [k for k, *_ in self.reward_terms]
         self._episode_sums = {k: np.zeros(B) for k in self.term_names}
+        self._noise_scale = obs_mod.noise_scale(cfg.n_lookahead)
         self._finished = {"goal_success": [], "fall": [], "episode_len": []}
         self.state = self._reset_envs(np.arange(B))
         # Spread resets over the episode so that the batch does not reset in lockstep.
@@ -281,22 +405,19 @@ class NavEnv:
         a = np.clip(actions.detach().cpu().numpy().astype(np.float64), -cfg.action_clip, cfg.action_clip)
         self.last_actions = self.actions
         self.actions = a
-        q_target = obs_mod.action_to_targets(a)
-        cmd = MotorCommand.pd(q_target, obs_mod.KP, obs_mod.KD)
-        prev = self.state
+        cmd = MotorCommand.pd(obs_mod.action_to_targets(a), obs_mod.KP, obs_mod.KD)
         t_phys = time.perf_counter()
         st = self.sim.step(cmd)
         self.last_physics_time = time.perf_counter() - t_phys
+        self._physics_time += self.last_physics_time
         self.state = st
         self.episode_length_buf += 1
         self.step_count += 1
         pose = st.pose_w
         self.tracker.update(pose, st.planar_speed, st.yaw_rate)
-        tau = np.clip(obs_mod.KP * (q_target - st.joint_pos) - obs_mod.KD * st.joint_vel,
-                      -go2.TORQUE_LIMIT, go2.TORQUE_LIMIT)
         fallen = st.fallen
         time_out = self.episode_length_buf.numpy() >= self.max_episode_length
-        rew = self._rewards(st, prev, tau, fallen)
+        rew = self._rewards(st, cmd.torque(st.joint_pos, st.joint_vel), fallen)
         done = fallen | time_out
         extras = {"time_outs": torch.from_numpy(time_out & ~fallen), "log": {}}
         ids = np.flatnonzero(done)
@@ -311,6 +432,11 @@ class NavEnv:
         self._obs = self._compute_obs(self.state)
         extras["log"]["/curriculum_c"] = self.curriculum.c
         return self._obs, torch.from_numpy(rew.astype(np.float32)), torch.from_numpy(done), extras
+
+    def pop_physics_time(self) -> float:
+        """Seconds spent in ``Simulation.step`` since the last call (the training's time breakdown)."""
+        t, self._physics_time = self._physics_time, 0.0
+        return t
 
     # ----------------------------------------------------------------- internals
     def _reset_envs(self, ids: np.ndarray) -> RobotState:
@@ -349,59 +475,27 @@ class NavEnv:
         self._finished = {k: [] for k in self._finished}
         return out
 
-    def _rewards(self, st: RobotState, prev: RobotState, tau, fallen) -> np.ndarray:
-        cfg, w = self.cfg, self.cfg.rewards
+    def _rewards(self, st: RobotState, tau, fallen) -> np.ndarray:
+        """Sum of ``weight × term × dt`` over the active terms (per-term sums kept for the log)."""
         pose = st.pose_w
         goal = self.tracker.current_goal_w()
-        d_xy = np.linalg.norm(goal[:, :2] - pose[:, :2], axis=1)
-        heading_err = wrap_to_pi(pose[:, 2] - goal[:, 2])
-        d_th = np.abs(heading_err)
-        t_left = (self.max_episode_length - self.episode_length_buf.numpy()) * self.dt
-        terms = {}
-        if w.seq:
-            s = cfg.seq_reward
-            e = pose_error(d_xy, d_th, s.lambda_theta, s.sigma_theta)
-            terms["seq"] = sequential_reward(self.tracker.k, self.tracker.num_goals, e, s.sigma_g)
-        if w.progress:
-            terms["progress"] = np.where(self.tracker.done, 0.0, r_progress(st.base_lin_vel_w, pose, goal))
-        if w.heading_progress:
-            terms["heading_progress"] = r_heading_progress(st.yaw_rate, heading_err, d_xy)
-        if w.pos_soft:
-            terms["pos_soft"] = single_goal_tracking(d_xy, 2.0, t_left, 2.0)
-        if w.pos_tight:
-            terms["pos_tight"] = single_goal_tracking(d_xy, 0.5, t_left, 1.0)
-        if w.heading:
-            terms["heading"] = single_goal_tracking(d_th, 1.0, t_left, 2.0) * (d_xy < 2.0)
-        if w.agility or w.stall:
-            bearing = np.arctan2(goal[:, 1] - pose[:, 1], goal[:, 0] - pose[:, 0])
-            terms["agility"] = r_agility(st.base_lin_vel_b, wrap_to_pi(bearing - pose[:, 2]), d_xy)
-            terms["stall"] = r_stall(st.planar_speed, st.yaw_rate, d_xy)
-        if w.stand:
-            terms["stand"] = r_stand(st.joint_pos, d_xy, d_th)
-        terms["torques"] = r_torques(tau)
-        terms["joint_vel"] = r_joint_vel(st.joint_vel)
-        terms["joint_acc"] = r_joint_acc(st.joint_vel, self.last_dq, self.dt)
-        terms["action_rate"] = r_action_rate(self.actions, self.last_actions)
-        terms["lin_vel_z"] = r_lin_vel_z(st.base_lin_vel_b)
-        terms["ang_vel_xy"] = r_ang_vel_xy(st.base_ang_vel_b)
-        terms["orientation"] = r_orientation(st.projected_gravity_b)
-        terms["joint_pos_limits"] = r_joint_pos_limits(st.joint_pos, self.soft_lo, self.soft_hi)
-        terms["joint_vel_limits"] = r_joint_vel_limits(st.joint_vel, cfg.soft_joint_vel_limit * go2.VELOCITY_LIMIT)
-        terms["torque_limits"] = r_torque_limits(tau, cfg.soft_torque_limit * go2.TORQUE_LIMIT)
-        terms["no_contact"] = r_no_contact(st.foot_contact)
-        terms["termination"] = fallen.astype(float)
+        ctx = RewardContext(
+            state=st, tau=tau, fallen=fallen, actions=self.actions, last_actions=self.last_actions,
+            last_dq=self.last_dq, dt=self.dt, tracker=self.tracker, goal_w=goal,
+            d_xy=np.linalg.norm(goal[:, :2] - pose[:, :2], axis=1), heading_err=wrap_to_pi(pose[:, 2] - goal[:, 2]),
+            t_left=(self.max_episode_length - self.episode_length_buf.numpy()) * self.dt, joint_range=self.joint_range)
         total = np.zeros(self.num_envs)
-        term = np.zeros(self.num_envs)
-        for name in self.term_names:
-            r = getattr(w, name) * terms[name] * self.dt
+        unclipped = np.zeros(self.num_envs)
+        for name, weight, func, params, clip in self.reward_terms:
+            r = weight * func(ctx, **params) * self.dt
             self._episode_sums[name] += r
-            if name == "termination":
-                term += r
-            else:
+            if clip:
                 total += r
-        if cfg.only_positive_rewards:
+            else:
+                unclipped += r
+        if self.cfg.only_positive_rewards:
             total = np.clip(total, 0.0, None)
-        return np.nan_to_num(total + term, nan=0.0, posinf=0.0, neginf=0.0)
+        return np.nan_to_num(total + unclipped, nan=0.0, posinf=0.0, neginf=0.0)
 
     def _compute_obs(self, st: RobotState) -> TensorDict:
         B = self.num_envs
@@ -417,13 +511,3 @@ class NavEnv:
                                self.sim.added_mass[:, None]], axis=1).astype(np.float32)
         return TensorDict({"policy": torch.from_numpy(noisy), "critic": torch.from_numpy(clean),
                            "privileged": torch.from_numpy(priv)}, batch_size=[B])
-
-    @property
-    def _noise_scale(self) -> np.ndarray:
-        if not hasattr(self, "_noise_vec"):
-            n = self.cfg.n_lookahead
-            self._noise_vec = np.concatenate([
-                np.zeros(4), np.full(3, 0.2 * obs_mod.ANG_VEL_SCALE), np.full(3, 0.05), np.full(12, 0.01),
-                np.full(12, 1.5 * obs_mod.JOINT_VEL_SCALE), np.zeros(12), np.zeros(1), np.tile([0.05, 0.05, 0.02], n),
-            ]).astype(np.float32)
-        return self._noise_vec

@@ -1,61 +1,108 @@
-"""The policies' observation layout, shared by training (``smoothturn.rl.env``) and deployment
-(``smoothturn.controllers.policy``) so that the two can never drift apart.
+"""The policies' observation: one table of terms, read by training (``smoothturn.rl.env``: the
+observation and its noise) and deployment (``smoothturn.controllers.policy``), so that the two
+cannot drift apart.
 
-Layout (47 + 3n floats, in this order):
+Layout (47 + 3n floats, in table order); each entry is ``(value − offset) × scale``:
 
-====================  ====  ==========================================================
-term                  size  scale / meaning
-====================  ====  ==========================================================
-foot_contact            4   filtered contacts (this or the previous step), 0/1, FL FR RL RR
-base_ang_vel_b          3   gyro [rad/s] × 0.25
-projected_gravity_b     3   unit gravity direction in the base frame
-joint_pos              12   q − q0 [rad]
-joint_vel              12   dq [rad/s] × 0.05
-last_action            12   previous policy output (unscaled)
-time_left               1   remaining episode time / episode length, in [0, 1]
-goals                  3n   n lookahead goals (Δx, Δy [m], Δθ [rad]) in the yaw frame
-====================  ====  ==========================================================
+====================  ====  =====================================================  ==================
+term                  size  value                                                  training noise [1]
+====================  ====  =====================================================  ==================
+foot_contact            4   filtered contacts (this or the previous step), 0/1      0
+base_ang_vel_b          3   gyro [rad/s] × 0.25                                     0.2 rad/s
+projected_gravity_b     3   unit gravity direction in the base frame                0.05
+joint_pos              12   q − q0 [rad]                                            0.01 rad
+joint_vel              12   dq [rad/s] × 0.05                                       1.5 rad/s
+last_action            12   previous policy output (unscaled)                       0
+time_left               1   remaining episode time / episode length, in [0, 1]      0
+goal_i (i < n)          3   lookahead goal i (Δx, Δy [m], Δθ [rad]) in the yaw frame  0.05 m, 0.05 m, 0.02 rad
+====================  ====  =====================================================  ==================
+
+[1] Half-width of the uniform noise added to the actor's observation in training (legged_gym /
+ABS values), in the term's own units before scaling. :data:`OBS_VERSION` numbers the layout: a
+policy exported for another version or layout is refused when loaded.
 """
 from __future__ import annotations
+
+from dataclasses import dataclass
 
 import numpy as np
 
 from smoothturn import go2
 
-ANG_VEL_SCALE = 0.25
-JOINT_VEL_SCALE = 0.05
+#: Version of the observation contract below; bump it when a term, its order, scale or meaning changes.
+OBS_VERSION = 1
+#: Joint targets are ``q0 + ACTION_SCALE · action``, tracked by PD gains ``KP``, ``KD`` at 50 Hz.
 ACTION_SCALE = 0.25
 KP, KD = 25.0, 0.6
-PROPRIO_DIM = 47
-LAYOUT = (("foot_contact", 4), ("base_ang_vel_b", 3), ("projected_gravity_b", 3), ("joint_pos", 12),
-          ("joint_vel", 12), ("last_action", 12), ("time_left", 1))
+
+
+@dataclass(frozen=True)
+class ObsTerm:
+    """One block of the observation: ``size`` floats of ``(value − offset) × scale``; ``noise`` is
+    the half-width of the training noise in the value's units (scalar or per element)."""
+
+    name: str
+    size: int
+    scale: float = 1.0
+    noise: float | tuple[float, ...] = 0.0
+
+
+PROPRIO_TERMS = (
+    ObsTerm("foot_contact", 4),
+    ObsTerm("base_ang_vel_b", 3, scale=0.25, noise=0.2),
+    ObsTerm("projected_gravity_b", 3, noise=0.05),
+    ObsTerm("joint_pos", 12, noise=0.01),  # offset: go2.DEFAULT_JOINT_POS
+    ObsTerm("joint_vel", 12, scale=0.05, noise=1.5),
+    ObsTerm("last_action", 12),
+    ObsTerm("time_left", 1),
+)
+GOAL_TERM = ObsTerm("goal", 3, noise=(0.05, 0.05, 0.02))
+_SCALE = {t.name: t.scale for t in PROPRIO_TERMS}
+ANG_VEL_SCALE = _SCALE["base_ang_vel_b"]
+JOINT_VEL_SCALE = _SCALE["joint_vel"]
+PROPRIO_DIM = sum(t.size for t in PROPRIO_TERMS)
+
+
+def terms(n_lookahead: int) -> list[ObsTerm]:
+    """The observation's terms for ``n_lookahead`` goals, in order."""
+    return list(PROPRIO_TERMS) + [ObsTerm(f"goal_{i}", GOAL_TERM.size, GOAL_TERM.scale, GOAL_TERM.noise)
+                                  for i in range(n_lookahead)]
 
 
 def obs_dim(n_lookahead: int) -> int:
-    return PROPRIO_DIM + 3 * n_lookahead
+    return PROPRIO_DIM + GOAL_TERM.size * n_lookahead
 
 
 def layout(n_lookahead: int) -> list[tuple[str, int]]:
     """``[(name, size), ...]`` of the observation for ``n_lookahead`` goals (stored in exports)."""
-    return list(LAYOUT) + [(f"goal_{i}", 3) for i in range(n_lookahead)]
+    return [(t.name, t.size) for t in terms(n_lookahead)]
+
+
+def noise_scale(n_lookahead: int) -> np.ndarray:
+    """``(obs_dim,)`` float32 half-widths of the training noise, in observation (scaled) units."""
+    return np.concatenate([np.broadcast_to(np.asarray(t.noise, dtype=float) * t.scale, (t.size,))
+                           for t in terms(n_lookahead)]).astype(np.float32)
 
 
 def policy_observation(contact_filt, ang_vel_b, gravity_b, joint_pos, joint_vel, last_action, time_left_frac,
                        lookahead_b) -> np.ndarray:
-    """``(B, 47 + 3n)`` float32 observation from batch-first arrays (see module table)."""
+    """``(B, 47 + 3n)`` float32 observation from batch-first arrays (see the module table)."""
     B = contact_filt.shape[0]
-    return np.concatenate([
-        contact_filt.astype(np.float32),
-        ang_vel_b * ANG_VEL_SCALE,
-        gravity_b,
-        joint_pos - go2.DEFAULT_JOINT_POS,
-        joint_vel * JOINT_VEL_SCALE,
-        last_action,
-        np.asarray(time_left_frac, dtype=np.float64).reshape(B, 1),
-        lookahead_b.reshape(B, -1),
-    ], axis=1).astype(np.float32)
+    values = {
+        "foot_contact": contact_filt.astype(np.float32),
+        "base_ang_vel_b": ang_vel_b,
+        "projected_gravity_b": gravity_b,
+        "joint_pos": joint_pos - go2.DEFAULT_JOINT_POS,
+        "joint_vel": joint_vel,
+        "last_action": last_action,
+        "time_left": np.asarray(time_left_frac, dtype=np.float64).reshape(B, 1),
+    }
+    blocks = [values[t.name] * t.scale if t.scale != 1.0 else values[t.name] for t in PROPRIO_TERMS]
+    goals = lookahead_b.reshape(B, -1)
+    blocks.append(goals * GOAL_TERM.scale if GOAL_TERM.scale != 1.0 else goals)
+    return np.concatenate(blocks, axis=1).astype(np.float32)
 
 
 def action_to_targets(action: np.ndarray) -> np.ndarray:
-    """Joint position targets ``q0 + 0.25 a`` (B, 12)."""
+    """Joint position targets ``q0 + ACTION_SCALE · a`` (B, 12)."""
     return go2.DEFAULT_JOINT_POS + ACTION_SCALE * action

@@ -1,35 +1,40 @@
 """PPO training of SmoothTurn and the single-goal baseline with rsl-rl (``smoothturn train``).
 
-The loop is rsl-rl's ``OnPolicyRunner`` algorithm stepped by hand so that it can print one
-progress line per iteration with a time breakdown, checkpoint on a wall-clock interval (with the
-curriculum state, so a resumed run continues where it stopped), and export the inference policy
-(TorchScript and ONNX) with its metadata at the end.
+The loop is rsl-rl's own ``OnPolicyRunner.learn``. :class:`TrainingRunner` adds what rsl-rl does
+not know about: the curriculum state, sample and wall-clock counters and the env configuration in
+every checkpoint (so a resumed run continues where it stopped), and :class:`ProgressLogger` adds
+one progress line per iteration with a time breakdown and ``progress.csv`` beside rsl-rl's
+TensorBoard scalars. Every rsl-rl setting in :meth:`PPOConfig.to_rsl_rl` acts as rsl-rl documents
+it (``save_interval``: iterations between checkpoints; ``check_for_nan``: stop on a non-finite
+observation or reward).
 
-Checkpoint layout in ``--out DIR``: ``checkpoint.pt`` (latest; written atomically), ``config.json``,
-``progress.csv`` (one row per iteration), ``tb/`` (TensorBoard), and after the run ``policy.pt`` +
-``policy.json`` (the export), ``policy.onnx`` (the same network, :mod:`smoothturn.rl.export`) and
-``training_curve.png``.
+Run directory ``--out DIR``: ``model_<it>.pt`` every ``save_interval`` iterations and at the end
+(rsl-rl's checkpoints, written atomically), ``checkpoint.pt`` (the latest of them, what
+``--resume`` reads), ``config.json``, ``progress.csv`` (one row per iteration), TensorBoard event
+files, and after the run ``policy.pt`` + ``policy.json`` (the export), ``policy.onnx`` (the same
+network, :mod:`smoothturn.rl.export`) and ``training_curve.png``.
 """
 from __future__ import annotations
 
+import contextlib
 import csv
+import io
 import json
-import math
 import os
+import shutil
 import time
-from dataclasses import dataclass
+from dataclasses import asdict, dataclass, fields, replace
 from pathlib import Path
 
 import numpy as np
 import torch
+from rsl_rl.runners import OnPolicyRunner
 
 from smoothturn import go2
+from smoothturn.fileio import atomic_path
 from smoothturn.rl import obs as obs_mod
 from smoothturn.rl.env import EnvConfig, NavEnv
 from smoothturn.rl.export import export_onnx
-from smoothturn.sim import SimConfig
-
-OBS_VERSION = 1
 
 
 @dataclass(frozen=True)
@@ -49,13 +54,23 @@ class PPOConfig:
     max_grad_norm: float = 1.0
     hidden_dims: tuple[int, ...] = (512, 256, 128)
     init_std: float = 1.0
+    save_interval: int = 50  #: iterations between checkpoints (rsl-rl's ``save_interval``)
+
+    @classmethod
+    def from_dict(cls, d: dict, base: "PPOConfig | None" = None) -> "PPOConfig":
+        """``base`` (default: the defaults) with the fields in ``d``; unknown keys are an error."""
+        known = {f.name for f in fields(cls)}
+        bad = sorted(set(d) - known)
+        if bad:
+            raise ValueError(f"unknown PPO setting(s) {bad}; known: {sorted(known)}")
+        return replace(base or cls(), **{k: (tuple(v) if isinstance(v, list) else v) for k, v in d.items()})
 
     def to_rsl_rl(self) -> dict:
         model = {"class_name": "MLPModel", "hidden_dims": list(self.hidden_dims), "activation": "elu",
                  "obs_normalization": True}
         return {
             "num_steps_per_env": self.num_steps_per_env,
-            "save_interval": 10 ** 9,
+            "save_interval": self.save_interval,
             "obs_groups": {"actor": ["policy"], "critic": ["critic", "privileged"]},
             "algorithm": {"class_name": "PPO", "num_learning_epochs": self.num_learning_epochs,
                           "num_mini_batches": self.num_mini_batches, "clip_param": self.clip_param,
@@ -68,34 +83,135 @@ class PPOConfig:
         }
 
 
-def make_runner(env: NavEnv, ppo: PPOConfig):
-    from rsl_rl.runners import OnPolicyRunner
-
-    return OnPolicyRunner(env, ppo.to_rsl_rl(), log_dir=None, device="cpu")
+class StopTraining(Exception):
+    """Raised by the logger when ``max_minutes`` is reached; the runner then saves and exports."""
 
 
-def save_checkpoint(path: Path, runner, env: NavEnv, it: int, samples: int, wall: float) -> None:
-    d = runner.alg.save()
-    d.update(iter=it, samples=samples, wall_time=wall, curriculum=env.curriculum.state_dict(),
-             env_config=env.cfg.to_dict(), obs_version=OBS_VERSION)
-    tmp = path.with_suffix(".tmp")
-    torch.save(d, tmp)
-    os.replace(tmp, path)
+PROGRESS_FIELDS = ["iteration", "samples", "wall_time", "samples_per_s", "mean_reward", "episode_length",
+                   "goal_success", "fall_rate", "curriculum_c", "physics_s", "env_s", "update_s"]
 
 
-def _thresholds_meta(t) -> dict:
-    return {"xy": t.xy, "yaw": t.yaw, "xy_stop": t.xy_stop, "yaw_stop": t.yaw_stop}
+def _wrap_logger(logger, runner: "TrainingRunner", print_fn, max_minutes: float | None) -> None:
+    """Extend rsl-rl's ``Logger`` instance in place: its ``log`` (TensorBoard scalars) still runs,
+    its multi-line console block is replaced by the runner's one progress line and CSV row."""
+    inner = logger.log
+
+    def log(it, start_it, total_it, collect_time, learn_time, loss_dict, learning_rate, action_std, rnd_weight,
+            **kw):
+        extras = {}
+        for ep in logger.ep_extras:
+            for key in ("Episode/episode_len", "Episode/goal_success", "Episode/fall"):
+                if key in ep:
+                    extras.setdefault(key, []).append(float(ep[key]))
+        with contextlib.redirect_stdout(io.StringIO()):
+            inner(it, start_it, total_it, collect_time, learn_time, loss_dict, learning_rate, action_std,
+                  rnd_weight, **kw)
+        runner.after_iteration(it, collect_time, learn_time, {k: float(np.mean(v)) for k, v in extras.items()},
+                               action_std, print_fn)
+        if max_minutes is not None and runner.run_minutes() > max_minutes:
+            print_fn(f"stopping: --max-minutes {max_minutes} reached")
+            raise StopTraining
+
+    logger.log = log
+
+
+class TrainingRunner(OnPolicyRunner):
+    """rsl-rl's ``OnPolicyRunner`` whose checkpoints also hold the curriculum, the sample and
+    wall-clock counters and the env configuration, and whose iterations write ``progress.csv``."""
+
+    def __init__(self, env: NavEnv, ppo: PPOConfig, out_dir: Path, print_fn=print,
+                 max_minutes: float | None = None):
+        super().__init__(env, ppo.to_rsl_rl(), log_dir=str(out_dir), device="cpu")
+        self.out_dir = Path(out_dir)
+        self.samples, self.wall0 = 0, 0.0
+        self.t_start = time.time()
+        _wrap_logger(self.logger, self, print_fn, max_minutes)
+        self._csv = None
+
+    # -------------------------------------------------------------- checkpoints
+    def save(self, path: str, infos: dict | None = None) -> None:
+        d = self.alg.save()
+        d.update(iter=self.current_learning_iteration, infos=infos, samples=self.samples,
+                 wall_time=self.wall_time(), curriculum=self.env.curriculum.state_dict(),
+                 env_config=self.env.cfg.to_dict(), obs_version=obs_mod.OBS_VERSION)
+        with atomic_path(Path(path)) as tmp:
+            torch.save(d, tmp)
+        latest = self.out_dir / "checkpoint.pt"
+        if Path(path).resolve() != latest.resolve():
+            with atomic_path(latest) as tmp:
+                try:
+                    os.link(path, tmp)  # the same file, no second copy on disk
+                except OSError:  # a file system without hard links
+                    shutil.copyfile(path, tmp)
+        self.logger.save_model(path, self.current_learning_iteration)
+
+    def load(self, path: str, load_cfg: dict | None = None, strict: bool = True,
+             map_location: str | None = None) -> dict:
+        ckpt = torch.load(path, weights_only=False, map_location=map_location)
+        self.alg.load(ckpt, load_cfg, strict)
+        self.env.curriculum.load_state_dict(ckpt["curriculum"])
+        self.current_learning_iteration = int(ckpt["iter"]) + 1  # the next iteration to run
+        self.samples, self.wall0 = int(ckpt["samples"]), float(ckpt["wall_time"])
+        return ckpt
+
+    # -------------------------------------------------------------- progress
+    def run_minutes(self) -> float:
+        return (time.time() - self.t_start) / 60
+
+    def wall_time(self) -> float:
+        return self.wall0 + (time.time() - self.t_start)
+
+    def open_csv(self, resume_from: int | None) -> None:
+        path = self.out_dir / "progress.csv"
+        if resume_from is not None and path.exists():
+            truncate_progress(path, resume_from)
+            self._csv = path.open("a", newline="")
+        else:
+            self._csv = path.open("w", newline="")
+            csv.DictWriter(self._csv, fieldnames=PROGRESS_FIELDS).writeheader()
+
+    def close(self) -> None:
+        if self._csv is not None:
+            self._csv.close()
+        if self.logger.writer is not None:
+            self.logger.writer.close()
+
+    def after_iteration(self, it, collect_time, learn_time, extras, action_std, print_fn) -> None:
+        n = self.cfg["num_steps_per_env"] * self.env.num_envs
+        self.samples += n
+        phys = self.env.pop_physics_time()
+        rew = float(np.mean(self.logger.rewbuffer)) if len(self.logger.rewbuffer) else float("nan")
+        total = collect_time + learn_time
+        row = {"iteration": it + 1, "samples": self.samples, "wall_time": round(self.wall_time(), 1),
+               "samples_per_s": round(n / total), "mean_reward": round(rew, 3),
+               "episode_length": round(extras.get("Episode/episode_len", float("nan")), 2),
+               "goal_success": round(extras.get("Episode/goal_success", float("nan")), 3),
+               "fall_rate": round(extras.get("Episode/fall", float("nan")), 3),
+               "curriculum_c": round(self.env.curriculum.c, 3), "physics_s": round(phys, 2),
+               "env_s": round(collect_time - phys, 2), "update_s": round(learn_time, 2)}
+        csv.DictWriter(self._csv, fieldnames=PROGRESS_FIELDS).writerow(row)
+        self._csv.flush()
+        print_fn(f"it {it + 1:5d} | {self.samples / 1e6:7.2f} M | {row['samples_per_s']:6d} sps "
+                 f"(phys {phys:.1f}s env {row['env_s']:.1f}s upd {learn_time:.1f}s) | R {rew:8.2f} | "
+                 f"len {row['episode_length']:5.2f}s | goal {row['goal_success']:.3f} | "
+                 f"fall {row['fall_rate']:.3f} | c {self.env.curriculum.c:.2f} | "
+                 f"std {float(action_std.detach().mean()):.2f}")
+
+
+
+def make_runner(env: NavEnv, ppo: PPOConfig, out_dir: Path, print_fn=print, max_minutes: float | None = None):
+    """A :class:`TrainingRunner` (rsl-rl's ``OnPolicyRunner``) writing to ``out_dir``."""
+    return TrainingRunner(env, ppo, out_dir, print_fn, max_minutes)
 
 
 def export_policy(out_dir: Path, runner, env_cfg: EnvConfig, extra: dict) -> Path:
-    """TorchScript policy ``policy.pt`` (obs → action, normalizer inside), ``policy.json``, and from
-    those ``policy.onnx`` (:func:`smoothturn.rl.export.export_onnx`, checked against the TorchScript)."""
-    policy = runner.alg.get_policy().as_jit().to("cpu").eval()
-    scripted = torch.jit.script(policy)
-    scripted.save(str(out_dir / "policy.pt"))
+    """TorchScript policy ``policy.pt`` (obs → action, normalizer inside; rsl-rl's export),
+    ``policy.json``, and from those ``policy.onnx`` (:func:`smoothturn.rl.export.export_onnx`,
+    checked against the TorchScript)."""
+    runner.export_policy_to_jit(str(out_dir), "policy.pt")
     meta = {
         "task": env_cfg.task,
-        "obs_version": OBS_VERSION,
+        "obs_version": obs_mod.OBS_VERSION,
         "obs_dim": obs_mod.obs_dim(env_cfg.n_lookahead),
         "obs_layout": obs_mod.layout(env_cfg.n_lookahead),
         "n_lookahead": env_cfg.n_lookahead,
@@ -107,11 +223,11 @@ def export_policy(out_dir: Path, runner, env_cfg: EnvConfig, extra: dict) -> Pat
         "ang_vel_scale": obs_mod.ANG_VEL_SCALE, "joint_vel_scale": obs_mod.JOINT_VEL_SCALE,
         "action_clip": env_cfg.action_clip,
         "episode_length_s": env_cfg.episode_length_s,
-        "train_thresholds": _thresholds_meta(env_cfg.thresholds),
-        "train_threshold_mix": [_thresholds_meta(t) for t in env_cfg.threshold_mix],
+        "train_thresholds": env_cfg.thresholds.to_json(),
+        "train_threshold_mix": [t.to_json() for t in env_cfg.threshold_mix],
         **extra,
     }
-    (out_dir / "policy.json").write_text(json.dumps(meta, indent=2))
+    (out_dir / "policy.json").write_text(json.dumps(meta, indent=2, allow_nan=False))
     export_onnx(out_dir)
     return out_dir / "policy.pt"
 
@@ -160,13 +276,15 @@ def plot_curve(out_dir: Path) -> Path | None:
 
 
 def train(task: str, out_dir: str | Path, num_envs: int = 1024, iterations: int = 1000, seed: int = 0,
-          resume: bool = False, save_every_s: float = 180.0, ppo: PPOConfig = PPOConfig(), nthread: int = 0,
-          torch_threads: int | None = None, max_minutes: float | None = None, env_overrides: dict | None = None,
-          print_fn=print) -> dict:
+          resume: bool = False, ppo: PPOConfig = PPOConfig(), nthread: int = 0, torch_threads: int | None = None,
+          max_minutes: float | None = None, env_overrides: dict | None = None, print_fn=print) -> dict:
     """Train ``task`` ("smoothturn" | "baseline") for ``iterations`` more PPO iterations.
 
-    With ``resume`` the run continues from ``out_dir/checkpoint.pt`` (model, optimizer, curriculum,
-    counters) — at most one save interval is lost after an interruption. Returns a summary dict.
+    ``env_overrides`` are :meth:`EnvConfig.from_dict` fields (N, n, thresholds, rewards, ...). The
+    network's initial weights come from ``seed`` (``torch.manual_seed``), so the same command
+    gives the same run. With ``resume`` the run continues from ``out_dir/checkpoint.pt`` (model,
+    optimizer, curriculum, counters; at most one ``save_interval`` is lost after an interruption);
+    its env configuration must be the checkpoint's. Returns a summary dict.
     """
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
@@ -179,102 +297,44 @@ def train(task: str, out_dir: str | Path, num_envs: int = 1024, iterations: int 
             raise FileNotFoundError(f"--resume: no checkpoint at {ckpt_path}")
         ckpt = torch.load(ckpt_path, weights_only=False)
         seed = seed + int(ckpt["iter"]) + 1  # fresh randomness after resuming
-    env_cfg = EnvConfig.for_task(task, num_envs=num_envs, seed=seed, sim=SimConfig(nthread=nthread),
-                                 **(env_overrides or {}))
-    env = NavEnv(env_cfg)
-    runner = make_runner(env, ppo)
-    it0, samples, wall0 = 0, 0, 0.0
+    env_cfg = EnvConfig.from_dict({"num_envs": num_envs, "seed": seed, "sim": {"nthread": nthread},
+                                   **(env_overrides or {})}, base=EnvConfig.for_task(task))
     if ckpt is not None:
-        runner.alg.load(ckpt, None, True)
-        env.curriculum.load_state_dict(ckpt["curriculum"])
-        it0, samples, wall0 = int(ckpt["iter"]), int(ckpt["samples"]), float(ckpt["wall_time"])
-        print_fn(f"resumed from {ckpt_path} at iteration {it0} ({samples / 1e6:.2f} M samples)")
-    (out / "config.json").write_text(json.dumps({"task": task, "env": env_cfg.to_dict(), "ppo": ppo.to_rsl_rl(),
-                                                 "seed": seed}, indent=2, default=str))
-    from torch.utils.tensorboard import SummaryWriter
-
-    writer = SummaryWriter(str(out / "tb"), purge_step=it0 if it0 else None)
-    csv_path = out / "progress.csv"
-    fields = ["iteration", "samples", "wall_time", "samples_per_s", "mean_reward", "episode_length", "goal_success",
-              "fall_rate", "curriculum_c", "physics_s", "env_s", "update_s"]
-    if resume and csv_path.exists():
-        truncate_progress(csv_path, it0)
-    new_csv = not csv_path.exists() or not resume
-    csv_file = csv_path.open("w" if new_csv else "a", newline="")
-    csv_w = csv.DictWriter(csv_file, fieldnames=fields)
-    if new_csv:
-        csv_w.writeheader()
-
-    alg = runner.alg
-    alg.train_mode()
-    obs = env.get_observations()
-    n_steps = ppo.num_steps_per_env
-    ep_ret = torch.zeros(env.num_envs)
-    last_save = time.time()
-    t_start = time.time()
-    it = it0
+        _check_same_config(ckpt.get("env_config", {}), env_cfg.to_dict(), ckpt_path)
+    env = NavEnv(env_cfg)
+    torch.manual_seed(seed)
+    runner = make_runner(env, ppo, out, print_fn, max_minutes)
+    if ckpt is not None:
+        runner.load(str(ckpt_path))
+        print_fn(f"resumed from {ckpt_path} after iteration {runner.current_learning_iteration} "
+                 f"({runner.samples / 1e6:.2f} M samples)")
+    (out / "config.json").write_text(json.dumps({"task": task, "env": env_cfg.to_dict(), "ppo": asdict(ppo),
+                                                 "rsl_rl": ppo.to_rsl_rl(), "seed": seed}, indent=2, default=str,
+                                                allow_nan=False))
+    runner.open_csv(runner.current_learning_iteration if ckpt is not None else None)
     try:
-        for it in range(it0 + 1, it0 + iterations + 1):
-            t0 = time.time()
-            phys = 0.0
-            finished_ret, logs = [], []
-            with torch.inference_mode():
-                for _ in range(n_steps):
-                    actions = alg.act(obs)
-                    obs, rew, dones, extras = env.step(actions)
-                    phys += env.last_physics_time
-                    alg.process_env_step(obs, rew, dones, extras)
-                    ep_ret += rew
-                    if dones.any():
-                        finished_ret.append(ep_ret[dones].clone())
-                        ep_ret[dones] = 0
-                    if len(extras["log"]) > 1:
-                        logs.append(extras["log"])
-                alg.compute_returns(obs)
-            t1 = time.time()
-            loss = alg.update()
-            t2 = time.time()
-            samples += n_steps * env.num_envs
-            wall = wall0 + (t2 - t_start)
-            agg = {}
-            for lg in logs:
-                for k, v in lg.items():
-                    agg.setdefault(k, []).append(v)
-            agg = {k: float(np.mean(v)) for k, v in agg.items()}
-            mean_ret = float(torch.cat(finished_ret).mean()) if finished_ret else float("nan")
-            row = {"iteration": it, "samples": samples, "wall_time": round(wall, 1),
-                   "samples_per_s": round(n_steps * env.num_envs / (t2 - t0)), "mean_reward": round(mean_ret, 3),
-                   "episode_length": round(agg.get("Episode/episode_len", float("nan")), 2),
-                   "goal_success": round(agg.get("Episode/goal_success", float("nan")), 3),
-                   "fall_rate": round(agg.get("Episode/fall", float("nan")), 3),
-                   "curriculum_c": round(env.curriculum.c, 3), "physics_s": round(phys, 2),
-                   "env_s": round(t1 - t0 - phys, 2), "update_s": round(t2 - t1, 2)}
-            csv_w.writerow(row)
-            csv_file.flush()
-            for k, v in row.items():
-                if k != "iteration" and isinstance(v, (int, float)) and math.isfinite(v):
-                    writer.add_scalar(f"train/{k}", v, it)
-            for k, v in agg.items():
-                writer.add_scalar(k, v, it)
-            for k, v in loss.items():
-                writer.add_scalar(f"loss/{k}", v, it)
-            print_fn(f"it {it:5d} | {samples / 1e6:7.2f} M | {row['samples_per_s']:6d} sps "
-                     f"(phys {phys:.1f}s env {row['env_s']:.1f}s upd {row['update_s']:.1f}s) | R {mean_ret:8.2f} | "
-                     f"len {row['episode_length']:5.2f}s | goal {row['goal_success']:.3f} | fall {row['fall_rate']:.3f} | "
-                     f"c {env.curriculum.c:.2f} | std {float(alg.get_policy().output_std.detach().mean()):.2f}", )
-            if time.time() - last_save > save_every_s:
-                save_checkpoint(ckpt_path, runner, env, it, samples, wall)
-                last_save = time.time()
-            if max_minutes is not None and (time.time() - t_start) / 60 > max_minutes:
-                print_fn(f"stopping: --max-minutes {max_minutes} reached")
-                break
+        runner.learn(iterations)
+    except StopTraining:
+        runner.save(str(out / f"model_{runner.current_learning_iteration}.pt"))
+    except BaseException:
+        if runner.logger.tot_timesteps:  # at least one iteration since the start: keep it
+            runner.save(str(out / f"model_{runner.current_learning_iteration}.pt"))
+        raise
     finally:
-        wall = wall0 + (time.time() - t_start)
-        if it > it0:
-            save_checkpoint(ckpt_path, runner, env, it, samples, wall)
-        csv_file.close()
-        writer.close()
-    export_policy(out, runner, env_cfg, {"iterations": it, "samples": samples, "wall_time_s": round(wall, 1),
+        runner.close()
+    done = runner.current_learning_iteration + 1
+    summary = {"iterations": done, "samples": runner.samples, "wall_time_s": runner.wall_time(),
+               "curriculum_c": env.curriculum.c}
+    export_policy(out, runner, env_cfg, {"iterations": done, "samples": runner.samples,
+                                         "wall_time_s": round(summary["wall_time_s"], 1),
                                          "curriculum_c": env.curriculum.c, "seed": seed})
     plot_curve(out)
-    return {"iterations": it, "samples": samples, "wall_time_s": wall, "curriculum_c": env.curriculum.c}
+    return summary
+
+
+def _check_same_config(saved: dict, now: dict, where: Path) -> None:
+    """A resumed run keeps its configuration (only the seed moves on)."""
+    keys = sorted(k for k in set(saved) | set(now) if k != "seed" and saved.get(k) != now.get(k))
+    if keys:
+        raise ValueError(f"--resume: the configuration differs from {where}'s in {keys}; resume with the run's "
+                         f"own settings (its config.json) or start a new --out")
