@@ -83,13 +83,11 @@ class Controller(ABC):
 
 
 class Stand(Controller):
-    """PD to the SRDF standing pose (kp 60, kd 3): stays up, never moves."""
+    """PD to the default standing pose at ``go2.STAND_KP``/``STAND_KD``: stays up, never moves."""
 
     name = "stand"
-    kp, kd = 60.0, 3.0
-
     def act(self, state: RobotState, commands: Commands) -> MotorCommand:
-        return MotorCommand.pd(np.tile(go2.DEFAULT_JOINT_POS, (state.num_envs, 1)), self.kp, self.kd)
+        return MotorCommand.pd(np.tile(go2.DEFAULT_JOINT_POS, (state.num_envs, 1)), go2.STAND_KP, go2.STAND_KD)
 
 
 class Limp(Controller):

@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import contextlib
+import math
 import os
 from collections.abc import Iterator
 from pathlib import Path
@@ -25,3 +26,10 @@ def write_text_atomic(path: str | Path, text: str) -> None:
     """Write ``text`` (UTF-8) to ``path`` atomically."""
     with atomic_path(path) as tmp:
         tmp.write_text(text, encoding="utf-8")
+
+
+def json_number(v: float):
+    """A float for a JSON file: rounded to 9 decimals, infinity as the string ``"inf"`` (JSON has no
+    Infinity; NaN stays NaN, which ``json.dumps(..., allow_nan=False)`` then refuses)."""
+    v = float(v)
+    return ("inf" if v > 0 else "-inf") if math.isinf(v) else round(v, 9)

@@ -26,6 +26,9 @@ NUM_JOINTS = 12
 DEFAULT_JOINT_POS = np.array([0.068, 0.785, -1.44, -0.068, 0.785, -1.44,
                               0.068, 0.785, -1.44, -0.068, 0.785, -1.44])
 #: Base height of the SRDF's standing state [m] (feet ~on the ground).
+#: PD gains [N·m/rad, N·m·s/rad] of the stand pose held by the `stand` controller, the evaluator's
+#: pre-episode settle and the MPC's fallback (stiffer than the policies' kp 25 / kd 0.6).
+STAND_KP, STAND_KD = 60.0, 3.0
 STANDING_HEIGHT = 0.335
 
 #: Motor limits from the URDF (<limit effort, velocity>), per (hip, thigh, calf).

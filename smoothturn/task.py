@@ -71,9 +71,7 @@ class Thresholds:
     def to_json(self) -> dict:
         """``{"xy", "yaw_deg", "xy_stop", "yaw_stop_deg"}`` [m, deg] for files: infinity as the
         string ``"inf"`` (JSON has no Infinity), values rounded to 9 decimals."""
-        def num(v):
-            v = float(v)
-            return "inf" if math.isinf(v) else round(v, 9)
+        from smoothturn.fileio import json_number as num
         return {"xy": num(self.xy), "yaw_deg": num(math.degrees(self.yaw)),
                 "xy_stop": num(self.xy_stop), "yaw_stop_deg": num(math.degrees(self.yaw_stop))}
 

@@ -21,13 +21,14 @@ from __future__ import annotations
 
 import json
 import logging
-import os
 import warnings
 from pathlib import Path
 
 import numpy as np
 import torch
 from torch import nn
+
+from smoothturn.fileio import atomic_path
 
 ONNX_INPUT, ONNX_OUTPUT = "obs", "actions"
 OPSET = 18
@@ -160,8 +161,7 @@ def export_onnx(policy_dir: str | Path, samples: int = 256, atol: float = 1e-4) 
         rebuilt = module(torch.from_numpy(obs)).numpy()
     if rebuilt.shape != ref.shape or not np.allclose(rebuilt, ref, atol=1e-6, rtol=0):
         raise PolicyExportError(f"{policy_dir / 'policy.pt'}: the rebuilt network differs from the TorchScript")
-    tmp = policy_dir / "policy.onnx.tmp"
-    try:
+    with atomic_path(policy_dir / "policy.onnx") as tmp:
         _torch_export(module, obs.shape[1], tmp)
         model = onnx.load(str(tmp))
         del model.metadata_props[:]
@@ -172,7 +172,4 @@ def export_onnx(policy_dir: str | Path, samples: int = 256, atol: float = 1e-4) 
         if not err <= atol:
             raise PolicyExportError(f"{policy_dir}: ONNX actions differ from TorchScript by {err:.2e} (> {atol:g})")
         onnx.save(model, str(tmp))
-        os.replace(tmp, policy_dir / "policy.onnx")
-    finally:
-        tmp.unlink(missing_ok=True)
     return policy_dir / "policy.onnx", err
