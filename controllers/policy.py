@@ -44,7 +44,7 @@ def read_policy_dir(path: Path, error: type[Exception] = PolicyLoadError) -> tup
 
 
 class PolicyController(Controller):
-    """Runs an exported policy on B envs at once (50 Hz, PD kp 25 / kd 0.6, action scale 0.25)."""
+    """Runs an exported policy on B envs at once (50 Hz; PD gains and action scale of :mod:`smoothturn.rl.obs`)."""
 
     batched = True
 
@@ -57,6 +57,9 @@ class PolicyController(Controller):
         pt, meta = read_policy_dir(path)
         meta_path = path / "policy.json"
         n = int(meta.get("n_lookahead", -1))
+        if meta.get("obs_version") != obs_mod.OBS_VERSION:
+            raise PolicyLoadError(f"{meta_path}: observation version {meta.get('obs_version')!r}, this controller reads "
+                                  f"version {obs_mod.OBS_VERSION} (smoothturn.rl.obs); retrain or export again")
         if meta.get("obs_layout") != [list(x) for x in obs_mod.layout(n)] or meta.get("obs_dim") != obs_mod.obs_dim(n):
             raise PolicyLoadError(f"{meta_path}: observation layout {meta.get('obs_layout')} does not match this "
                                   f"controller's layout for n={n} ({obs_mod.layout(n)}); retrain or export again")

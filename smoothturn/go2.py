@@ -26,6 +26,8 @@ NUM_JOINTS = 12
 DEFAULT_JOINT_POS = np.array([0.068, 0.785, -1.44, -0.068, 0.785, -1.44,
                               0.068, 0.785, -1.44, -0.068, 0.785, -1.44])
 #: Base height of the SRDF's standing state [m] (feet ~on the ground).
+#: The policies' joint PD gains [N·m/rad, N·m·s/rad] (legged_gym's Go2), also the model actuators' defaults.
+PD_KP, PD_KD = 25.0, 0.6
 #: PD gains [N·m/rad, N·m·s/rad] of the stand pose held by the `stand` controller, the evaluator's
 #: pre-episode settle and the MPC's fallback (stiffer than the policies' kp 25 / kd 0.6).
 STAND_KP, STAND_KD = 60.0, 3.0
@@ -148,7 +150,7 @@ def build_mj_spec():
         act.gaintype = mujoco.mjtGain.mjGAIN_FIXED
         act.biastype = mujoco.mjtBias.mjBIAS_AFFINE
         act.gainprm[0] = 1.0
-        act.biasprm[:3] = [0.0, -25.0, -0.6]
+        act.biasprm[:3] = [0.0, -PD_KP, -PD_KD]
         act.ctrllimited = mujoco.mjtLimited.mjLIMITED_FALSE
 
     for leg in LEGS:

@@ -233,7 +233,10 @@ def test_train_resume_export_roundtrip(tmp_path):
         a_exp = ctrl.net(obs["policy"]).numpy()
     np.testing.assert_allclose(a_exp, a_ckpt, atol=1e-5)
 
-    # A policy for another observation layout is refused with a clear error.
+    # A policy for another observation version or layout is refused with a clear error.
+    (out / "policy.json").write_text(json.dumps({**meta, "obs_version": obs_mod.OBS_VERSION + 1}))
+    with pytest.raises(PolicyLoadError, match="observation version"):
+        PolicyController(out)
     meta["n_lookahead"] = 1
     (out / "policy.json").write_text(json.dumps(meta))
     with pytest.raises(PolicyLoadError, match="observation layout"):

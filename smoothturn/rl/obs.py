@@ -33,7 +33,7 @@ from smoothturn import go2
 OBS_VERSION = 1
 #: Joint targets are ``q0 + ACTION_SCALE · action``, tracked by PD gains ``KP``, ``KD`` at 50 Hz.
 ACTION_SCALE = 0.25
-KP, KD = 25.0, 0.6
+KP, KD = go2.PD_KP, go2.PD_KD
 
 
 @dataclass(frozen=True)
