@@ -1,8 +1,10 @@
-"""``smoothturn eval`` and ``smoothturn play``: thin layers over :func:`evaluate` and :func:`play`."""
+"""``smoothturn eval``, ``smoothturn stress`` and ``smoothturn play``: thin layers over :func:`evaluate`,
+:func:`~smoothturn.eval.stress.stress` and :func:`play`."""
 from __future__ import annotations
 
 import argparse
 import time
+from pathlib import Path
 
 
 def _user_errors(fn):
@@ -27,20 +29,71 @@ def _sim_config(args):
     return SimConfig(dt=args.sim_dt)
 
 
+def _eval_kwargs(args) -> dict:
+    from .runner import default_controllers
+    return dict(controllers=args.controller or default_controllers(),  # EvalError naming a default that cannot be built
+                tracks=args.track or None, thresholds=args.threshold or None, episodes=args.episodes,
+                seed=args.seed, jobs=args.jobs, time_limit=args.time_limit, sim_config=_sim_config(args),
+                progress=not args.no_progress, backend=args.backend, address=args.address, metrics=args.metrics)
+
+
 def _cmd_eval(args) -> int:
-    from .runner import default_controllers, evaluate
+    from .perturb import Perturbation
+    from .runner import evaluate
 
     def run():
-        controllers = args.controller or default_controllers()  # EvalError naming a default that cannot be built
+        perturb = Perturbation.parse(args.perturb) if args.perturb else None
         t0 = time.perf_counter()
-        res = evaluate(controllers, args.track or None, args.threshold or None, episodes=args.episodes,
-                       seed=args.seed, out_dir=args.out, jobs=args.jobs, time_limit=args.time_limit,
-                       sim_config=_sim_config(args), progress=not args.no_progress, plots=not args.no_plots)
+        res = evaluate(**_eval_kwargs(args), out_dir=args.out, plots=not args.no_plots, perturb=perturb)
         print(res.table())
         print(f"wrote {args.out}/results.json, results.csv, table.md, plots/ and cells/ "
               f"({len(res.cells)} cells, {time.perf_counter() - t0:.1f} s)")
         return 0
     return _user_errors(run)
+
+
+def _cmd_stress(args) -> int:
+    from .perturb import parse_levels
+    from .stress import stress
+
+    def run():
+        levels = parse_levels(args.axis, args.levels)
+        t0 = time.perf_counter()
+        doc, res = stress(args.axis, levels, args.out, plots=not args.no_plots, **_eval_kwargs(args))
+        print((Path(args.out) / "stress.md").read_text(encoding="utf-8"))
+        print(f"wrote {args.out}/stress.json, stress.md, plots/stress_{args.axis}_*.png, results.json, table.md "
+              f"and cells/ ({len(res.cells)} cells, {time.perf_counter() - t0:.1f} s)")
+        return 0
+    return _user_errors(run)
+
+
+def _add_eval_options(p, out_default: str) -> None:
+    """Options shared by ``eval`` and ``stress``."""
+    p.add_argument("--controller", action="append", metavar="NAME", default=[],
+                   help="controller NAME, NAME:ARG or module:Class (repeatable; default: the shipped comparison)")
+    p.add_argument("--track", action="append", metavar="NAME|FILE", default=[],
+                   help="built-in track or track file (repeatable; default: the four paper tracks)")
+    p.add_argument("--threshold", action="append", metavar="XY,YAW_DEG,XY_STOP,YAW_STOP_DEG", default=[],
+                   help="reach thresholds, inf allowed (repeatable; default: the paper's four settings)")
+    p.add_argument("--episodes", type=int, default=None,
+                   help="episodes per cell (default: each controller's default_episodes: 256 for the policies, 64 for the MPCs)")
+    p.add_argument("--seed", type=int, default=0, help="episode i is randomized from (seed, i) alone")
+    p.add_argument("--out", default=out_default, metavar="DIR", help="output directory")
+    p.add_argument("--jobs", type=int, default=None,
+                   help="cores to use (default: all; with --backend ray, the cluster's CPUs)")
+    p.add_argument("--time-limit", type=float, default=None, metavar="SECONDS",
+                   help="episode time limit for every track (default: each track's own: its file's time_limit, "
+                        "else 10 s for the paper's tracks and max(10, length/1 m/s + turning/2 rad/s))")
+    p.add_argument("--sim-dt", type=float, default=0.005, metavar="SECONDS",
+                   help="physics step for every controller (sim-to-sim robustness checks)")
+    p.add_argument("--metrics", action="store_true",
+                   help="add the effort/quality table (cost of transport, peak torque, foot slip, jerk) to table.md")
+    p.add_argument("--backend", choices=("local", "ray"), default="local",
+                   help="where cells run: worker processes here, or Ray tasks (pip install 'smoothturn[ray]')")
+    p.add_argument("--address", default=None, metavar="ADDR",
+                   help="Ray cluster address for --backend ray (default: start a local Ray instance)")
+    p.add_argument("--no-plots", action="store_true", help="skip the PNG plots")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
 
 
 def _cmd_play(args) -> int:
@@ -65,32 +118,30 @@ def _cmd_play(args) -> int:
 
 
 def add_cli(subparsers) -> None:
-    """Register ``smoothturn eval`` and ``smoothturn play``."""
+    """Register ``smoothturn eval``, ``smoothturn stress`` and ``smoothturn play``."""
     p = subparsers.add_parser(
         "eval", help="compare controllers on tracks (the paper's Table 1)",
         description="Evaluate controllers on goal tracks under reach-threshold settings; writes results.json, "
                     "results.csv, table.md, plots/ and per-episode records (cells/*/episodes.jsonl) to --out. "
                     "Rerunning with the same --out reuses finished cells. See docs/eval.md.",
         formatter_class=argparse.ArgumentDefaultsHelpFormatter)
-    p.add_argument("--controller", action="append", metavar="NAME", default=[],
-                   help="controller NAME, NAME:ARG or module:Class (repeatable; default: the shipped comparison)")
-    p.add_argument("--track", action="append", metavar="NAME|FILE", default=[],
-                   help="built-in track or track file (repeatable; default: the four paper tracks)")
-    p.add_argument("--threshold", action="append", metavar="XY,YAW_DEG,XY_STOP,YAW_STOP_DEG", default=[],
-                   help="reach thresholds, inf allowed (repeatable; default: the paper's four settings)")
-    p.add_argument("--episodes", type=int, default=None,
-                   help="episodes per cell (default: each controller's default_episodes: 256 for the policies, 64 for the MPCs)")
-    p.add_argument("--seed", type=int, default=0, help="episode i is randomized from (seed, i) alone")
-    p.add_argument("--out", default="eval_out", metavar="DIR", help="output directory")
-    p.add_argument("--jobs", type=int, default=None, help="cores to use (default: all)")
-    p.add_argument("--time-limit", type=float, default=None, metavar="SECONDS",
-                   help="episode time limit for every track (default: each track's own: its file's time_limit, "
-                        "else 10 s for the paper's tracks and max(10, length/1 m/s + turning/2 rad/s))")
-    p.add_argument("--sim-dt", type=float, default=0.005, metavar="SECONDS",
-                   help="physics step for every controller (sim-to-sim robustness checks)")
-    p.add_argument("--no-plots", action="store_true", help="skip the PNG plots")
-    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    _add_eval_options(p, "eval_out")
+    p.add_argument("--perturb", default=None, metavar="AXIS=LEVEL",
+                   help="one perturbation for every episode: push=M/S, friction=SCALE, payload=KG, motor=SCALE, "
+                        "latency=MS or noise=SCALE (docs/eval.md); a neutral level is the plain evaluation")
     p.set_defaults(func=_cmd_eval)
+
+    st = subparsers.add_parser(
+        "stress", help="sweep one perturbation (push, friction, payload, motor, latency, noise) over levels",
+        description="Evaluate controllers under one perturbation axis at each of --levels; writes stress.json "
+                    "({axis, levels, runs: [eval row + level]}), stress.md, plots/stress_<axis>_<track>.png (SR and FR "
+                    "against the level) and everything eval writes to --out; rerunning resumes. See docs/eval.md.",
+        formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+    st.add_argument("--axis", required=True, choices=("push", "friction", "payload", "motor", "latency", "noise"))
+    st.add_argument("--levels", required=True, metavar="L1,L2,...",
+                    help="levels: push m/s, friction scale, payload kg, motor scale, latency ms, noise scale")
+    _add_eval_options(st, "stress_out")
+    st.set_defaults(func=_cmd_stress)
 
     q = subparsers.add_parser(
         "play", help="watch one episode (viewer) or record it (--video)",

@@ -13,6 +13,8 @@ import numpy as np
 from smoothturn import go2
 from smoothturn.task import Thresholds
 
+from .effort import EFFORT_KEYS
+
 #: Possible outcomes of an episode. Precedence within one control step: error > fall > success > timeout.
 OUTCOMES = ("success", "fall", "timeout", "error")
 #: Gravity [m/s²] for the friction-limited acceleration of the lower bound.
@@ -24,7 +26,8 @@ def summarize(records: list[dict]) -> dict:
 
     ``time_mean``/``time_std`` (population std) [s], ``mean_speed`` [m/s] (path length / time, averaged)
     and ``path_length_mean`` [m] are over successful episodes only and ``None`` when there are none;
-    ``goals_reached_mean`` is over all episodes.
+    ``goals_reached_mean`` and the effort metrics (:data:`~smoothturn.eval.effort.EFFORT_KEYS`: means
+    of the episodes' values, eval/effort.py) are over all episodes.
     """
     n = len(records)
     if n == 0:
@@ -48,6 +51,9 @@ def summarize(records: list[dict]) -> dict:
     else:
         out.update(time_mean=None, time_std=None, mean_speed=None, path_length_mean=None)
     out["goals_reached_mean"] = float(np.mean([r.get("goals_reached", 0) for r in records]))
+    for k in EFFORT_KEYS:  # over all episodes (each up to its end), None where no episode has one
+        vals = [r[k] for r in records if r.get(k) is not None]
+        out[k] = float(np.mean(vals)) if vals else None
     return out
 
 

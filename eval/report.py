@@ -10,23 +10,22 @@ from pathlib import Path
 
 import numpy as np
 
+from smoothturn.fileio import write_text_atomic
 from smoothturn.task import Thresholds
 
 #: Columns of results.csv, in order (thresholds flattened; extra row keys are appended).
 CSV_COLUMNS = ["controller", "track", "xy", "yaw_deg", "xy_stop", "yaw_stop_deg", "episodes", "success_rate",
                "fall_rate", "timeout_rate", "error_rate", "time_mean", "time_std", "mean_speed",
                "path_length_mean", "goals_reached_mean", "successes", "lower_bound_time", "control_dt", "sim_dt",
-               "seed", "time_limit", "wall_s", "cell"]
+               "seed", "time_limit", "wall_s", "cell", "cost_of_transport", "positive_work", "peak_torque_ratio",
+               "foot_slip", "base_angular_jerk", "perturb_axis", "perturb_level"]
 
 
 def _slug(text: str) -> str:
     return re.sub(r"[^A-Za-z0-9._-]+", "-", text).strip("-") or "track"
 
 
-def _atomic(path: Path, text: str) -> None:
-    tmp = path.with_name(path.name + ".tmp")
-    tmp.write_text(text, encoding="utf-8")
-    tmp.replace(path)
+_atomic = write_text_atomic
 
 
 def write_reports(results, out: Path) -> None:
@@ -37,6 +36,8 @@ def write_reports(results, out: Path) -> None:
     w.writeheader()
     for r in results.runs:
         flat = {**r, **r["thresholds"]}
+        if r.get("perturb"):
+            flat.update(perturb_axis=r["perturb"]["axis"], perturb_level=r["perturb"]["level"])
         w.writerow({k: ("" if v is None else v) for k, v in flat.items()})
     _atomic(out / "results.csv", buf.getvalue())
     _atomic(out / "table.md", table_markdown(results))
@@ -45,8 +46,7 @@ def write_reports(results, out: Path) -> None:
 # --------------------------------------------------------------------------- table.md
 
 
-def _th_from_dict(d: dict) -> Thresholds:
-    return Thresholds.from_deg(*(float(d[k]) for k in ("xy", "yaw_deg", "xy_stop", "yaw_stop_deg")))
+_th_from_dict = Thresholds.from_json
 
 
 def _th_key(d: dict) -> tuple:
@@ -68,12 +68,28 @@ def _limit_text(limit) -> str:
     return f"{limit:g} s"
 
 
+def _pkey(d: dict | None):
+    """A row's perturbation as a key: None for none or a neutral level."""
+    from .perturb import AXES
+    if not d or float(d["level"]) == AXES[d["axis"]][0]:
+        return None
+    return d["axis"], float(d["level"])
+
+
+def _entries(cfg) -> list[tuple[str, dict | None, str]]:
+    """(controller, perturbation dict or None, label) per table row, controllers first."""
+    perts = cfg.get("perturb") or [None]
+    return [(c, pd, f"`{c}`" + (f" {pd['axis']}={float(pd['level']):g}" if pd else ""))
+            for c in cfg["controllers"] for pd in perts]
+
+
 def table_markdown(results) -> str:
-    """Markdown laid out like the paper's Table 1: FR %, SR %, time mean ± std per track; best in bold."""
+    """Markdown laid out like the paper's Table 1: FR %, SR %, time mean ± std per track; best in bold.
+    With ``results.metrics`` a second table has the effort/quality metrics."""
     cfg = results.config
     tracks = [t["name"] for t in cfg["tracks"]]
-    ctrls = cfg["controllers"]
-    by = {(_th_key(r["thresholds"]), r["controller"], r["track"]): r for r in results.runs}
+    ctrls = _entries(cfg)
+    by = {(_th_key(r["thresholds"]), r["controller"], _pkey(r.get("perturb")), r["track"]): r for r in results.runs}
     lines = ["# Fall rate (FR), success rate (SR) and completion time of successful episodes", "",
              f"{_episodes_text(cfg['episodes'])} episodes per cell, seed {cfg['seed']}, time limit {_limit_text(cfg['time_limit'])}, "
              f"sim dt {cfg['sim']['dt']:g} s. Time is mean ± std over successful episodes (— when none). "
@@ -89,7 +105,7 @@ def table_markdown(results) -> str:
         th = _th_from_dict(thd)
         best = {}
         for t in tracks:
-            rows = [by[(tk, c, t)] for c in ctrls if (tk, c, t) in by]
+            rows = [by[(tk, c, _pkey(pd), t)] for c, pd, _ in ctrls if (tk, c, _pkey(pd), t) in by]
             if len(rows) < 2:
                 continue
             fr = {_pct(r["fall_rate"]) for r in rows}
@@ -98,10 +114,10 @@ def table_markdown(results) -> str:
             best[t, "sr"] = max(sr, key=float) if len(sr) > 1 else None
             times = [r["time_mean"] for r in rows if r.get("time_mean") is not None]
             best[t, "time"] = f"{min(times):.2f}" if times else None
-        for i, c in enumerate(ctrls):
-            cells = [th.label() if i == 0 else "", f"`{c}`"]
+        for i, (c, pd, name) in enumerate(ctrls):
+            cells = [th.label() if i == 0 else "", name]
             for t in tracks:
-                r = by.get((tk, c, t))
+                r = by.get((tk, c, _pkey(pd), t))
                 if r is None:
                     cells += ["…", "…", "…"]
                     continue
@@ -111,11 +127,11 @@ def table_markdown(results) -> str:
                           f"**{tm}**" if tm != "—" and best.get((t, "time")) == f"{r['time_mean']:.2f}" else tm]
                 other = [f"{k} {_pct(r[k + '_rate'])} %" for k in ("timeout", "error") if r[k + "_rate"] > 0]
                 if r["error_rate"] > 0:
-                    notes.append(f"`{c}` on {t} at {th.label()}: " + ", ".join(other))
+                    notes.append(f"{name} on {t} at {th.label()}: " + ", ".join(other))
             lines.append("| " + " | ".join(cells) + " |")
         lb = ["" if ctrls else th.label(), "*point-mass lower bound*"]
         for t in tracks:
-            r = next((by[(tk, c, t)] for c in ctrls if (tk, c, t) in by), None)
+            r = next((by[(tk, c, _pkey(pd), t)] for c, pd, _ in ctrls if (tk, c, _pkey(pd), t) in by), None)
             lb += ["", "", f"≥ {r['lower_bound_time']:.2f}" if r is not None else "…"]
         lines.append("| " + " | ".join(lb) + " |")
     lb_cfg = cfg.get("lower_bound", {})
@@ -129,7 +145,42 @@ def table_markdown(results) -> str:
     if notes:
         lines += ["", "Cells with controller errors (see `cells/*/episodes.jsonl` for reasons):", ""]
         lines += [f"- {n}" for n in notes]
+    if getattr(results, "metrics", False):
+        lines += ["", *metrics_markdown(results)]
     return "\n".join(lines) + "\n"
+
+
+#: (row key, column title, format) of the effort/quality table.
+METRIC_COLUMNS = (("cost_of_transport", "CoT", "{:.3f}"), ("peak_torque_ratio", "peak τ/τmax", "{:.2f}"),
+                  ("foot_slip", "slip (m/s)", "{:.3f}"), ("base_angular_jerk", "ang. jerk (rad/s³)", "{:.0f}"))
+
+
+def _fmt(v, f: str) -> str:
+    return "—" if v is None else f.format(v)
+
+
+def metrics_markdown(results) -> list[str]:
+    """Lines of the effort/quality table: per threshold setting, row and track, the means over all
+    episodes of cost of transport, peak torque ratio, foot slip and base angular jerk (eval/effort.py)."""
+    cfg = results.config
+    tracks = [t["name"] for t in cfg["tracks"]]
+    by = {(_th_key(r["thresholds"]), r["controller"], _pkey(r.get("perturb")), r["track"]): r for r in results.runs}
+    lines = ["# Effort and motion quality (means over all episodes, each up to its end)", "",
+             "CoT: positive joint work ÷ (m g × path length); peak τ/τmax: largest joint torque over its limit; "
+             "slip: mean horizontal speed of feet in contact; angular jerk: RMS of d²ω/dt² at 50 Hz "
+             "(docs/eval.md).", ""]
+    head = ["(ε_xy, ε_θ)(ε⁺_xy, ε⁺_θ)", "Controller"] + [f"{t} {title}" for t in tracks for _, title, _ in METRIC_COLUMNS]
+    lines.append("| " + " | ".join(head) + " |")
+    lines.append("|" + "|".join([":--", ":--"] + ["--:"] * (len(METRIC_COLUMNS) * len(tracks))) + "|")
+    for thd in cfg["thresholds"]:
+        tk = _th_key(thd)
+        for i, (c, pd, name) in enumerate(_entries(cfg)):
+            cells = [_th_from_dict(thd).label() if i == 0 else "", name]
+            for t in tracks:
+                r = by.get((tk, c, _pkey(pd), t))
+                cells += ["…"] * len(METRIC_COLUMNS) if r is None else [_fmt(r.get(k), f) for k, _, f in METRIC_COLUMNS]
+            lines.append("| " + " | ".join(cells) + " |")
+    return lines
 
 
 # --------------------------------------------------------------------------- plots

@@ -29,11 +29,14 @@ import numpy as np
 
 from smoothturn import __version__, go2
 from smoothturn.controllers import DEFAULT_EVAL_CONTROLLERS, Commands, Controller, make
+from smoothturn.fileio import atomic_path, json_number, write_text_atomic
 from smoothturn.sim import MotorCommand, Randomization, SimConfig, Simulation
 from smoothturn.task import PAPER_THRESHOLDS, GoalTracker, Thresholds
 from smoothturn.tracks import PAPER_TRACKS, Track, load_track
 
+from .effort import SAMPLE_PERIOD, EffortMeter
 from .metrics import lower_bound_time, summarize
+from .perturb import Perturbation
 
 #: Largest batch for batched controllers (the paper evaluates 512 envs at once).
 MAX_BATCH = 512
@@ -42,8 +45,7 @@ NUM_TRAJECTORIES = 8
 #: Environment variable that caps the threads a controller may start (set to 1 in worker processes).
 THREADS_ENV = "SMOOTHTURN_THREADS"
 #: Bump when a cell's stored content changes meaning, so old cells are not reused.
-CELL_FORMAT = 1
-_STAND_KP, _STAND_KD = 60.0, 3.0
+CELL_FORMAT = 2  # 2: effort metrics in rows and records
 
 
 class EvalError(ValueError):
@@ -93,16 +95,9 @@ def default_controllers() -> list[str]:
 # --------------------------------------------------------------------------- thresholds in files
 
 
-def _num(v: float):
-    """A float for JSON: ``"inf"`` for infinity (JSON has no Infinity)."""
-    v = float(v)
-    return "inf" if math.isinf(v) else round(v, 9)
-
-
 def thresholds_dict(th: Thresholds) -> dict:
-    """``{"xy", "yaw_deg", "xy_stop", "yaw_stop_deg"}`` [m, deg]; infinity as the string ``"inf"``."""
-    return {"xy": _num(th.xy), "yaw_deg": _num(math.degrees(th.yaw)),
-            "xy_stop": _num(th.xy_stop), "yaw_stop_deg": _num(math.degrees(th.yaw_stop))}
+    """``{"xy", "yaw_deg", "xy_stop", "yaw_stop_deg"}`` [m, deg] (:meth:`Thresholds.to_json`)."""
+    return th.to_json()
 
 
 def thresholds_slug(th: Thresholds) -> str:
@@ -114,7 +109,7 @@ def thresholds_slug(th: Thresholds) -> str:
 
 
 def _stand_rows(n: int) -> tuple[np.ndarray, ...]:
-    c = MotorCommand.pd(np.tile(go2.DEFAULT_JOINT_POS, (n, 1)), _STAND_KP, _STAND_KD)
+    c = MotorCommand.pd(np.tile(go2.DEFAULT_JOINT_POS, (n, 1)), go2.STAND_KP, go2.STAND_KD)
     return c.q, c.dq, c.kp, c.kd, c.tau
 
 
@@ -133,7 +128,8 @@ class EpisodeBatch:
 
     def __init__(self, controller: Controller, track: Track, thresholds: Thresholds, episodes, seed: int,
                  time_limit: float, sim_config: SimConfig = SimConfig(),
-                 randomization: Randomization | None = None, nthread: int = 1, traj_episodes=()):
+                 randomization: Randomization | None = None, nthread: int = 1, traj_episodes=(),
+                 perturbation: Perturbation | None = None):
         self.controller = controller
         self.track = track
         self.time_limit = float(time_limit)
@@ -143,9 +139,20 @@ class EpisodeBatch:
         self.control_dt = dec * sim_config.dt
         self.num_steps = int(math.ceil(self.time_limit / self.control_dt - 1e-9))
         rand = Randomization.evaluation() if randomization is None else randomization
-        self.sim = Simulation(B, replace(sim_config, decimation=dec, nthread=max(1, min(nthread, B))), rand)
+        p = self.perturbation = perturbation
+        if p is not None:
+            rand = p.randomization(rand)
+            sim_dec = p.sim_decimation(dec, sim_config.dt)
+        else:
+            sim_dec = dec
+        self.sim = Simulation(B, replace(sim_config, decimation=sim_dec, nthread=max(1, min(nthread, B))), rand)
         start = np.tile(np.asarray(track.start_w, dtype=float), (B, 1))
         self.state = self.sim.reset(None, start, seeds=[episode_seed(seed, i) for i in self.episodes])
+        # what the controller reads (the true state unless a latency/noise perturbation intervenes)
+        self.layer = p.layer(self.sim, self.episodes, seed, self.control_dt, self.time_limit) if p is not None else None
+        self.seen = self.layer.observe(self.state) if self.layer is not None else self.state
+        self.effort = EffortMeter(self.sim)
+        self._sample_every = max(1, int(round(SAMPLE_PERIOD / self.control_dt)))
         self.initial = {"pose_w": self.state.pose_w.copy(), "lin_vel_w": self.state.base_lin_vel_w[:, :2].copy(),
                         "friction": self.sim.friction.copy(), "added_mass": self.sim.added_mass.copy()}
         self.tracker = GoalTracker(B, track.num_goals, thresholds, max(1, int(controller.n_lookahead)))
@@ -164,7 +171,7 @@ class EpisodeBatch:
         self._traj_rows = {int(e): j for j, e in enumerate(self.episodes) if int(e) in keep}
         self.traj = {e: [self._sample(j)] for e, j in self._traj_rows.items()}
         try:
-            controller.reset(np.arange(B), self.commands(), self.state)
+            controller.reset(np.arange(B), self.commands(), self.seen)
         except Exception as exc:  # noqa: BLE001 — a plug-in's failure fails its episodes, not the run
             self._finish(self.active, "error", _one_line(exc, "reset()"), traceback.format_exc())
 
@@ -180,7 +187,7 @@ class EpisodeBatch:
     def commands(self) -> Commands:
         tr = self.tracker
         B = self.num_envs
-        return Commands(lookahead_b=tr.lookahead(self.state.pose_w), goals_w=tr.goals_w.copy(),
+        return Commands(lookahead_b=tr.lookahead(self.seen.pose_w), goals_w=tr.goals_w.copy(),
                         num_goals=tr.num_goals.copy(), k=tr.k.copy(),
                         time_left=np.full(B, max(self.time_limit - self.time, 0.0)),
                         episode_length=np.full(B, self.time_limit))
@@ -209,7 +216,7 @@ class EpisodeBatch:
         B = self.num_envs
         rows = None
         try:
-            cmd = self.controller.act(self.state, self.commands())
+            cmd = self.controller.act(self.seen, self.commands())
             if not isinstance(cmd, MotorCommand):
                 raise TypeError(f"act() returned {type(cmd).__name__}, expected MotorCommand")
             rows = [a.copy() for a in cmd.as_arrays(B)]
@@ -230,9 +237,17 @@ class EpisodeBatch:
         if idle.any():
             for a, s in zip(rows, _stand_rows(int(idle.sum()))):
                 a[idle] = s
-        self.state = self.sim.step(MotorCommand(*rows))
+        moving = self.active
+        step = lambda c: self.effort.step(self.sim.step, c, moving)  # noqa: E731
+        if self.layer is None:
+            self.state = self.seen = step(MotorCommand(*rows))
+        else:
+            self.state = self.layer.step(MotorCommand(*rows), self.time, step)
+            self.seen = self.layer.observe(self.state)
         self.n += 1
         s = self.state
+        if self.n % self._sample_every == 0:
+            self.effort.sample(s, moving)
         xy = s.base_pos_w[:, :2]
         act = self.active
         self.path_length[act] += np.linalg.norm(xy - self._xy, axis=1)[act]
@@ -274,6 +289,9 @@ class EpisodeBatch:
                             "lin_vel_w": [round(float(v), 9) for v in ini["lin_vel_w"][j]],
                             "friction": round(float(ini["friction"][j]), 9),
                             "added_mass": round(float(ini["added_mass"][j]), 9)},
+                **self.effort.record(j, float(self.path_length[j])),
+                **({"perturb": {**self.perturbation.to_json(), **self.layer.episode_info(j)}}
+                   if self.layer is not None else {}),
                 **({"traceback": self.detail[j][-4000:]} if self.detail[j] else {}),
             })
         return out
@@ -293,6 +311,7 @@ class CellResult:
     records: list[dict] = field(default_factory=list)
     trajectories: dict[int, np.ndarray] = field(default_factory=dict)
     resumed: bool = False
+    perturbation: Perturbation | None = None  #: what the cell ran under (None: plain)
 
 
 _WORKER_CONTROLLERS: dict[str, Controller] = {}
@@ -312,9 +331,10 @@ def _single_thread_worker() -> None:
 def _worker_cell(args):
     """Pool task: a chunk of a cell's episodes in this (single-threaded) process; returns
     ``(plan index, CellResult, start, end)`` (``time.time()`` stamps)."""
-    n, spec, track, thresholds, episodes, ids, seed, time_limit, sim_config, rand = args
+    n, spec, track, thresholds, episodes, ids, seed, time_limit, sim_config, rand, perturb = args
     start = time.time()
-    cell = run_cell(spec, track, thresholds, episodes, seed, time_limit, sim_config, rand, jobs=1, episode_ids=ids)
+    cell = run_cell(spec, track, thresholds, episodes, seed, time_limit, sim_config, rand, jobs=1, episode_ids=ids,
+                    perturbation=perturb)
     return n, cell, start, time.time()
 
 
@@ -332,24 +352,26 @@ def _chunks(costs: list[float], episodes: list[int], jobs: int, min_chunk) -> li
 
 def _worker_episode(args):
     """Pool task: one unbatched episode in this process (its controller built once per spec)."""
-    spec, track, thresholds, episode, seed, time_limit, sim_config, rand, keep_traj = args
+    spec, track, thresholds, episode, seed, time_limit, sim_config, rand, keep_traj, perturb = args
     ctrl = _WORKER_CONTROLLERS.get(spec)
     if ctrl is None:
         ctrl = _WORKER_CONTROLLERS[spec] = make(spec)
     b = EpisodeBatch(ctrl, track, thresholds, [episode], seed, time_limit, sim_config, rand, 1,
-                     [episode] if keep_traj else []).run()
+                     [episode] if keep_traj else [], perturb).run()
     return b.records(), {e: np.array(v) for e, v in b.traj.items()}
 
 
 def run_cell(controller, track: Track, thresholds: Thresholds, episodes: int, seed: int = 0,
              time_limit: float = 10.0, sim_config: SimConfig = SimConfig(), randomization=None,
-             jobs: int = 1, pool=None, on_episodes=None, episode_ids=None) -> CellResult:
+             jobs: int = 1, pool=None, on_episodes=None, episode_ids=None,
+             perturbation: Perturbation | None = None) -> CellResult:
     """Run one cell. ``controller`` is a spec (``controllers.make``) or a Controller instance.
 
     Batched controllers run ``min(episodes, MAX_BATCH)`` envs at once with ``jobs`` physics threads;
     unbatched ones one env at a time, spread over ``pool`` (a multiprocessing pool, specs only) when
     given. ``on_episodes(n)`` is called as episodes finish (progress). ``episode_ids``: run only
     these episodes of the cell's ``episodes`` (a chunk; :func:`merge_chunks` joins chunks).
+    ``perturbation``: one :class:`~smoothturn.eval.perturb.Perturbation` for every episode (eval/perturb.py).
     """
     rand = Randomization.evaluation() if randomization is None else randomization
     ctrl = make(controller) if isinstance(controller, str) else controller
@@ -361,13 +383,14 @@ def run_cell(controller, track: Track, thresholds: Thresholds, episodes: int, se
     if ctrl.batched:
         for lo in range(0, len(ids_all), MAX_BATCH):
             ids = ids_all[lo:lo + MAX_BATCH]
-            b = EpisodeBatch(ctrl, track, thresholds, ids, seed, time_limit, sim_config, rand, jobs, traj_ids).run()
+            b = EpisodeBatch(ctrl, track, thresholds, ids, seed, time_limit, sim_config, rand, jobs, traj_ids,
+                             perturbation).run()
             records += b.records()
             trajs.update({e: np.array(v) for e, v in b.traj.items()})
             if on_episodes:
                 on_episodes(len(ids))
     elif pool is not None and isinstance(controller, str):
-        tasks = [(controller, track, thresholds, e, seed, time_limit, sim_config, rand, e in traj_ids)
+        tasks = [(controller, track, thresholds, e, seed, time_limit, sim_config, rand, e in traj_ids, perturbation)
                  for e in ids_all]
         for recs, tr in pool.imap_unordered(_worker_episode, tasks):
             records += recs
@@ -377,30 +400,33 @@ def run_cell(controller, track: Track, thresholds: Thresholds, episodes: int, se
     else:
         for e in ids_all:
             b = EpisodeBatch(ctrl, track, thresholds, [e], seed, time_limit, sim_config, rand, 1,
-                             [e] if e in traj_ids else []).run()
+                             [e] if e in traj_ids else [], perturbation).run()
             records += b.records()
             trajs.update({k: np.array(v) for k, v in b.traj.items()})
             if on_episodes:
                 on_episodes(1)
     name = controller if isinstance(controller, str) else ctrl.name
     return _cell_result(name, ctrl.control_dt, track, thresholds, records, trajs, seed, time_limit, sim_config,
-                        rand, time.perf_counter() - t0)
+                        rand, time.perf_counter() - t0, perturbation)
 
 
 def _cell_result(name: str, control_dt: float, track: Track, thresholds: Thresholds, records: list[dict], trajs,
-                 seed: int, time_limit: float, sim_config: SimConfig, rand: Randomization, wall_s: float) -> CellResult:
+                 seed: int, time_limit: float, sim_config: SimConfig, rand: Randomization, wall_s: float,
+                 perturbation: Perturbation | None = None) -> CellResult:
     records = sorted(records, key=lambda r: r["episode"])
     dec = decimation_for(control_dt, sim_config.dt, name)
+    p = perturbation if perturbation is not None and not perturbation.neutral else None
     row = {"controller": name, "track": track.name,
            "thresholds": thresholds_dict(thresholds), **summarize(records),
-           "lower_bound_time": round(_lower_bound(track, thresholds, rand), 6),
+           "lower_bound_time": round(_lower_bound(track, thresholds, p.randomization(rand) if p else rand), 6),
            "control_dt": dec * sim_config.dt, "seed": int(seed), "time_limit": float(time_limit),
-           "sim_dt": sim_config.dt, "wall_s": round(wall_s, 3)}
-    return CellResult(row, records, dict(trajs))
+           "sim_dt": sim_config.dt, "wall_s": round(wall_s, 3), **({"perturb": p.to_json()} if p else {})}
+    return CellResult(row, records, dict(trajs), perturbation=perturbation)
 
 
 def merge_chunks(parts: list[tuple[CellResult, float, float]], track: Track, thresholds: Thresholds, seed: int,
-                 time_limit: float, sim_config: SimConfig, rand: Randomization) -> CellResult:
+                 time_limit: float, sim_config: SimConfig, rand: Randomization,
+                 perturbation: Perturbation | None = None) -> CellResult:
     """One cell from chunks ``(CellResult, start, end)`` (``time.time()`` stamps) of its episodes.
 
     The row is computed from all records as :func:`run_cell` would; ``wall_s`` is the elapsed time
@@ -411,7 +437,7 @@ def merge_chunks(parts: list[tuple[CellResult, float, float]], track: Track, thr
     first = parts[0][0].row
     wall = max(e for _, _, e in parts) - min(b for _, b, _ in parts)
     return _cell_result(first["controller"], first["control_dt"], track, thresholds, records, trajs, seed,
-                        time_limit, sim_config, rand, wall)
+                        time_limit, sim_config, rand, wall, perturbation)
 
 
 def _lower_bound(track: Track, thresholds: Thresholds | None, rand: Randomization) -> float:
@@ -429,12 +455,15 @@ def _controller_key(c) -> str:
 
 
 def cell_key(controller, track: Track, thresholds: Thresholds, episodes: int, seed: int, time_limit: float,
-             sim_config: SimConfig, randomization: Randomization) -> dict:
-    """Everything a cell's numbers depend on; a finished cell is reused only when this matches exactly."""
+             sim_config: SimConfig, randomization: Randomization, perturbation: Perturbation | None = None) -> dict:
+    """Everything a cell's numbers depend on; a finished cell is reused only when this matches exactly.
+    A neutral perturbation (level 0, or 1 for scales) is the plain cell and has its key."""
+    p = perturbation if perturbation is not None and not perturbation.neutral else None
+    rand = p.randomization(randomization) if p else randomization
     return {"format": CELL_FORMAT, "controller": _controller_key(controller), "track": track.to_json_dict(),
             "thresholds": thresholds_dict(thresholds), "episodes": int(episodes), "seed": int(seed),
             "time_limit": float(time_limit), "sim": asdict(replace(sim_config, decimation=0, nthread=0)),
-            "randomization": _jsonable(asdict(randomization))}
+            "randomization": _jsonable(asdict(rand)), **({"perturb": p.to_json()} if p else {})}
 
 
 def _jsonable(x):
@@ -443,7 +472,7 @@ def _jsonable(x):
     if isinstance(x, (list, tuple)):
         return [_jsonable(v) for v in x]
     if isinstance(x, (np.floating, float)):
-        return _num(x)
+        return json_number(x)
     if isinstance(x, np.integer):
         return int(x)
     return x
@@ -455,6 +484,8 @@ def _cell_dirname(key: dict) -> str:
     th = key["thresholds"]
     th_s = "-".join(str(th[k]) for k in ("xy", "yaw_deg", "xy_stop", "yaw_stop_deg"))
     slug = re.sub(r"[^A-Za-z0-9._-]+", "-", f"{key['controller']}__{key['track']['name']}__{th_s}")[:80]
+    if "perturb" in key:
+        slug += re.sub(r"[^A-Za-z0-9._=-]+", "-", f"__{key['perturb']['axis']}={key['perturb']['level']:g}")
     return f"{slug}__{digest}"
 
 
@@ -465,15 +496,11 @@ class Results:
     config: dict
     cells: list[CellResult]
     out_dir: Path | None = None
+    metrics: bool = False  #: table.md shows the effort/quality columns
 
     @property
     def runs(self) -> list[dict]:
         return [c.row for c in self.cells]
-
-    def rows(self, controller: str | None = None, track: str | None = None) -> list[dict]:
-        """Summary rows, optionally filtered by controller and track name."""
-        return [r for r in self.runs if (controller is None or r["controller"] == controller)
-                and (track is None or r["track"] == track)]
 
     def table(self) -> str:
         """The Table-1 style markdown (what ``table.md`` holds)."""
@@ -484,21 +511,14 @@ class Results:
         return {"config": self.config, "runs": self.runs}
 
 
-def _atomic_write(path: Path, text: str) -> None:
-    tmp = path.with_name(path.name + ".tmp")
-    tmp.write_text(text, encoding="utf-8")
-    os.replace(tmp, path)
-
-
 def _save_cell(d: Path, key: dict, cell: CellResult) -> None:
     d.mkdir(parents=True, exist_ok=True)
-    with open(d / "episodes.jsonl.tmp", "w", encoding="utf-8") as f:
+    with atomic_path(d / "episodes.jsonl") as tmp, open(tmp, "w", encoding="utf-8") as f:
         for r in cell.records:
             f.write(json.dumps(r, default=str) + "\n")
-    os.replace(d / "episodes.jsonl.tmp", d / "episodes.jsonl")
     arrays = {f"ep{e}": a for e, a in cell.trajectories.items()}
     np.savez_compressed(d / "traj.npz", **arrays)  # (T, 4): t, x, y, speed per kept episode
-    _atomic_write(d / "cell.json", json.dumps({"key": key, "row": cell.row}, indent=1))  # written last = done
+    write_text_atomic(d / "cell.json", json.dumps({"key": key, "row": cell.row}, indent=1))  # written last = done
 
 
 def _load_cell(d: Path, key: dict) -> CellResult | None:
@@ -551,7 +571,8 @@ def default_episodes(ctrl: Controller) -> int:
 def evaluate(controllers=None, tracks=None, thresholds=None, episodes: int | None = None, seed: int = 0,
              out_dir=None, jobs: int | None = None, time_limit: float | None = None,
              sim_config: SimConfig | None = None, progress: bool = True, plots: bool = True,
-             randomization: Randomization | None = None) -> Results:
+             randomization: Randomization | None = None, perturb=None, backend: str = "local",
+             address: str | None = None, metrics: bool = False) -> Results:
     """Evaluate every controller on every track under every threshold setting.
 
     Args:
@@ -573,10 +594,17 @@ def evaluate(controllers=None, tracks=None, thresholds=None, episodes: int | Non
             tracks and ``max(10 s, length / 1 m/s + turning / 2 rad/s)`` for others).
         sim_config: physics (its ``dt``; decimation follows each controller).
         plots: write PNG plots to ``out_dir/plots`` at the end.
+        perturb: a :class:`~smoothturn.eval.perturb.Perturbation` (or ``"AXIS=LEVEL"``), or a list of
+            them: every cell runs under each (eval/perturb.py). ``None`` = none (the plain evaluation,
+            which a neutral level reproduces exactly).
+        backend: ``"local"`` (worker processes on this machine) or ``"ray"`` (cells and episode chunks
+            as Ray tasks, one CPU each, on the cluster at ``address``; ``None`` = a local Ray
+            instance). The numbers are the same (episode seeding).
+        metrics: add the effort/quality columns to ``table.md``.
     Returns:
         :class:`Results`; rows as described in docs/eval.md.
     Raises:
-        UnknownControllerError, TrackFileError, ValueError (bad thresholds), EvalError.
+        UnknownControllerError, TrackFileError, ValueError (bad thresholds, perturbations), EvalError.
     """
     if controllers is None:
         controllers = default_controllers()
@@ -585,9 +613,17 @@ def evaluate(controllers=None, tracks=None, thresholds=None, episodes: int | Non
     controllers = list(controllers)
     track_list = _as_tracks(tracks)
     th_list = _as_thresholds(thresholds)
+    perts = _as_perturbations(perturb)
     sim_config = SimConfig() if sim_config is None else sim_config
     rand = Randomization.evaluation() if randomization is None else randomization
-    jobs = int(jobs or os.cpu_count() or 1)
+    if backend not in ("local", "ray"):
+        raise EvalError(f"unknown backend {backend!r}; choose local or ray")
+    if backend == "ray" and not all(isinstance(c, str) for c in controllers):
+        raise EvalError("the ray backend needs controllers given as specs (names), not instances")
+    if backend == "local" and address is not None:
+        raise EvalError("--address is for --backend ray")
+    ray = _ray_init(address) if backend == "ray" else None
+    jobs = int(jobs or (_ray_cpus(ray) if ray is not None else None) or os.cpu_count() or 1)
     if episodes is not None and episodes < 1:
         raise EvalError("--episodes must be >= 1")
     if seed < 0:
@@ -595,6 +631,9 @@ def evaluate(controllers=None, tracks=None, thresholds=None, episodes: int | Non
     if time_limit is not None and not time_limit > 0:
         raise EvalError("--time-limit must be > 0")
     limits = {t.name: float(time_limit) if time_limit is not None else t.effective_time_limit() for t in track_list}
+    for p in perts:  # a latency that is not a multiple of the sim dt fails before any work
+        if p is not None:
+            p.sim_decimation(1, sim_config.dt)
     # Build each controller once up front: unknown names and bad control periods fail before any work.
     probes = {}
     for c in controllers:
@@ -614,23 +653,29 @@ def evaluate(controllers=None, tracks=None, thresholds=None, episodes: int | Non
                         "method": "point mass, bang-bang from the initial-speed noise, turns ignored; "
                                   "see docs/eval.md"},
     }
+    if perturb is not None:
+        config["perturb"] = [p.to_json() for p in perts]
+    if ray is not None:
+        config["backend"] = "ray"
     out = Path(out_dir) if out_dir is not None else None
     if out is not None:
         out.mkdir(parents=True, exist_ok=True)
-    results = Results(config, [], out)
-    plan = [(th, c, t) for th in th_list for c in controllers for t in track_list]
+    results = Results(config, [], out, metrics=metrics)
+    plan = [(th, c, t, p) for th in th_list for c in controllers for p in perts for t in track_list]
     from .report import write_plots, write_reports
     priors = {k: _prior_seconds_per_episode(p, max(limits.values())) for k, p in probes.items()}
-    bar = _CostProgress([(_controller_key(c), n_episodes[_controller_key(c)]) for _, c, _ in plan], priors, progress)
+    bar = _CostProgress([(_controller_key(c), n_episodes[_controller_key(c)]) for _, c, _, _ in plan], priors,
+                        progress)
     todo = []  # (plan index, key, cell dir) of the cells to run
     slots: list[CellResult | None] = [None] * len(plan)
-    for n, (th, c, t) in enumerate(plan):
-        key = cell_key(c, t, th, n_episodes[_controller_key(c)], seed, limits[t.name], sim_config, rand)
+    for n, (th, c, t, p) in enumerate(plan):
+        key = cell_key(c, t, th, n_episodes[_controller_key(c)], seed, limits[t.name], sim_config, rand, p)
         cell_dir = out / "cells" / _cell_dirname(key) if out is not None else None
         cell = _load_cell(cell_dir, key) if cell_dir is not None else None
         if cell is None:
             todo.append((n, key, cell_dir))
         else:
+            cell.perturbation = p
             slots[n] = cell
 
     def finished(n: int, cell: CellResult, key: dict, cell_dir: Path | None) -> None:
@@ -657,35 +702,41 @@ def evaluate(controllers=None, tracks=None, thresholds=None, episodes: int | Non
         k = _chunks([e * priors[_controller_key(plan[n][1])] for (n, _, _), e in zip(todo, eps)], eps, jobs,
                     [16 if probes[_controller_key(plan[n][1])].batched else 1 for n, _, _ in todo])
         cell_pool = jobs > 1 and sum(k) > 1 and all(isinstance(plan[n][1], str) for n, _, _ in todo)
-        if cell_pool:
+        if cell_pool or (ray is not None and todo):
             # Cells (or chunks of a cell's episodes, see _chunks) in `jobs` single-threaded worker
-            # processes: the controllers' Python work then runs on every core, not just the physics
-            # and the QPs. Episode seeding makes the numbers the same as in one process.
+            # processes (or Ray tasks): the controllers' Python work then runs on every core, not
+            # just the physics and the QPs. Episode seeding makes the numbers the same as in one process.
             tasks = [(n, plan[n][1], plan[n][2], plan[n][0], e, ids.tolist(), seed, limits[plan[n][2].name],
-                      sim_config, rand)
+                      sim_config, rand, plan[n][3])
                      for (n, _, _), e, kn in zip(todo, eps, k) for ids in np.array_split(np.arange(e), kn)]
-            pool = mp.get_context("spawn").Pool(min(jobs, len(tasks)), initializer=_single_thread_worker)
             where = {n: (key, d) for n, key, d in todo}
             parts: dict[int, list] = {n: [] for n, _, _ in todo}
             need = {n: kn for (n, _, _), kn in zip(todo, k)}
-            bar.set_description(f"{len(todo)} cells on {min(jobs, len(tasks))} processes")
-            for n, chunk, start, end in pool.imap_unordered(_worker_cell, tasks):
+            if ray is not None:
+                bar.set_description(f"{len(todo)} cells as {len(tasks)} Ray tasks")
+                done_iter = _ray_unordered(ray, tasks)
+            else:
+                pool = mp.get_context("spawn").Pool(min(jobs, len(tasks)), initializer=_single_thread_worker)
+                bar.set_description(f"{len(todo)} cells on {min(jobs, len(tasks))} processes")
+                done_iter = pool.imap_unordered(_worker_cell, tasks)
+            for n, chunk, start, end in done_iter:
                 parts[n].append((chunk, start, end))
                 if len(parts[n]) == need[n]:
-                    th, c, t = plan[n]
-                    finished(n, merge_chunks(parts.pop(n), t, th, seed, limits[t.name], sim_config, rand),
+                    th, c, t, p = plan[n]
+                    finished(n, merge_chunks(parts.pop(n), t, th, seed, limits[t.name], sim_config, rand, p),
                              *where[n])
         else:
             for n, key, cell_dir in todo:
-                th, c, t = plan[n]
+                th, c, t, p = plan[n]
                 ck = _controller_key(c)
                 episodes = n_episodes[ck]
-                bar.set_description(f"{ck} {t.name} {thresholds_slug(th)}")
+                bar.set_description(f"{ck} {t.name} {thresholds_slug(th)}" + (f" {p.label}" if p else ""))
                 use_pool = isinstance(c, str) and not probes[c].batched and jobs > 1 and episodes > 1
                 if use_pool and pool is None:
                     pool = mp.get_context("spawn").Pool(min(jobs, episodes))
                 cell = run_cell(c, t, th, episodes, seed, limits[t.name], sim_config, rand, jobs,
-                                pool if use_pool else None, on_episodes=lambda k, ck=ck: bar.episodes(ck, k))
+                                pool if use_pool else None, on_episodes=lambda k, ck=ck: bar.episodes(ck, k),
+                                perturbation=p)
                 finished(n, cell, key, cell_dir)
     finally:
         bar.close()
@@ -698,6 +749,60 @@ def evaluate(controllers=None, tracks=None, thresholds=None, episodes: int | Non
     if skipped and progress:
         print(f"smoothturn eval: reused {skipped} finished cell(s) from {out}", file=sys.stderr)
     return results
+
+
+def _as_perturbations(perturb) -> list:
+    """``[None]`` (plain), or the Perturbations of ``perturb`` (one or a list; ``"AXIS=LEVEL"`` strings parsed)."""
+    if perturb is None:
+        return [None]
+    if isinstance(perturb, (str, Perturbation)):
+        perturb = [perturb]
+    perts = [p if isinstance(p, Perturbation) else Perturbation.parse(p) for p in perturb]
+    if not perts:
+        raise EvalError("no perturbation levels given")
+    if len({(p.axis, p.level) for p in perts}) != len(perts):
+        raise EvalError("a perturbation is given twice")
+    return perts
+
+
+# --------------------------------------------------------------------------- the Ray backend
+
+
+def _ray_init(address: str | None):
+    """The ``ray`` module, connected to ``address`` (``None``: a local instance started here)."""
+    try:
+        import ray
+    except ImportError:
+        raise EvalError("--backend ray needs Ray: pip install 'smoothturn[ray]'") from None
+    if not ray.is_initialized():
+        kwargs = {"address": address} if address else {}
+        # Workers on this machine import this interpreter's smoothturn; on a cluster, install it on every node.
+        ray.init(**kwargs, include_dashboard=False, log_to_driver=False, configure_logging=False,
+                 runtime_env={"env_vars": {"OMP_NUM_THREADS": "1", THREADS_ENV: "1"}})
+    return ray
+
+
+def _ray_cpus(ray) -> int:
+    return max(1, int(ray.cluster_resources().get("CPU", 1)))
+
+
+def _ray_cell(args):
+    """Ray task: :func:`_worker_cell` in a single-threaded worker."""
+    _single_thread_worker()
+    return _worker_cell(args)
+
+
+def _ray_unordered(ray, tasks):
+    """Results of ``_worker_cell`` over ``tasks`` as Ray tasks (one CPU each), in completion order."""
+    remote = ray.remote(num_cpus=1, max_retries=0)(_ray_cell)
+    pending = [remote.remote(t) for t in tasks]
+    try:
+        while pending:
+            ready, pending = ray.wait(pending, num_returns=1)
+            yield ray.get(ready[0])
+    finally:
+        for ref in pending:  # interrupted: stop the rest
+            ray.cancel(ref, force=True)
 
 
 def _one_or_per_track(limits: dict[str, float]):
