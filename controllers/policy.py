@@ -60,9 +60,11 @@ class PolicyController(Controller):
         if meta.get("obs_version") != obs_mod.OBS_VERSION:
             raise PolicyLoadError(f"{meta_path}: observation version {meta.get('obs_version')!r}, this controller reads "
                                   f"version {obs_mod.OBS_VERSION} (smoothturn.rl.obs); retrain or export again")
-        if meta.get("obs_layout") != [list(x) for x in obs_mod.layout(n)] or meta.get("obs_dim") != obs_mod.obs_dim(n):
+        time_left = ["time_left", 1] in (meta.get("obs_layout") or [])
+        want = obs_mod.layout(n, time_left)
+        if meta.get("obs_layout") != [list(x) for x in want] or meta.get("obs_dim") != obs_mod.obs_dim(n, time_left):
             raise PolicyLoadError(f"{meta_path}: observation layout {meta.get('obs_layout')} does not match this "
-                                  f"controller's layout for n={n} ({obs_mod.layout(n)}); retrain or export again")
+                                  f"controller's layout for n={n} ({want}); retrain or export again")
         for key, want in (("kp", obs_mod.KP), ("kd", obs_mod.KD), ("action_scale", obs_mod.ACTION_SCALE)):
             if abs(float(meta.get(key, float("nan"))) - want) > 1e-9:
                 raise PolicyLoadError(f"{meta_path}: {key}={meta.get(key)} but this controller uses {want}")
@@ -78,6 +80,7 @@ class PolicyController(Controller):
         self.path = path
         self.name = name
         self.n_lookahead = n
+        self.time_left = time_left  #: the policy reads the remaining time (the paper's observation)
         self.control_dt = float(meta.get("control_dt", 0.02))
         self.action_clip = float(meta.get("action_clip", 5.0))
         self._torch = torch
@@ -98,7 +101,9 @@ class PolicyController(Controller):
         """The policy's ``(B, 47 + 3n)`` observation (see :mod:`smoothturn.rl.obs`)."""
         self._ensure(state.num_envs)
         contact = state.foot_contact | self._last_contact
-        t_left = np.clip(commands.time_left / np.maximum(commands.episode_length, 1e-9), 0.0, 1.0)
+        t_left = None
+        if self.time_left:
+            t_left = np.clip(commands.time_left / np.maximum(commands.episode_length, 1e-9), 0.0, 1.0)
         return obs_mod.policy_observation(contact, state.base_ang_vel_b, state.projected_gravity_b, state.joint_pos,
                                           state.joint_vel, self._last_action, t_left,
                                           commands.lookahead_b[:, :self.n_lookahead])

@@ -48,6 +48,7 @@ def test_controller_observation_matches_training_observation():
         env.step(torch.zeros(3, 12))
     ctrl = PolicyController.__new__(PolicyController)
     ctrl.n_lookahead = 2
+    ctrl.time_left = True
     ctrl._last_action = env.actions.copy()
     st = env.state
     # Same previous-contact memory on both sides (the filtered contact is this step OR the last).
@@ -261,3 +262,30 @@ def test_baseline_only_positive_rewards_keeps_termination_penalty():
         assert (r[r < 0] == pytest.approx(-100 * env.dt)) if (r < 0).any() else True
         seen_fall |= bool((r < 0).any())
     assert seen_fall
+
+
+def test_policy_without_time_input_ignores_the_time_limit(tmp_path):
+    """actor_time_left=False: the actor's observation has no remaining time (the critic's privileged
+    input has it), the export says so, and the deployed policy's actions do not depend on the limit."""
+    cfg = EnvConfig.for_task("smoothturn", num_envs=4, obs_noise=False, actor_time_left=False)
+    env = NavEnv(cfg)
+    o = env.get_observations()
+    assert o["policy"].shape == (4, obs_mod.obs_dim(2, time_left=False)) == (4, 52)
+    t_frac = 1.0 - env.episode_length_buf.numpy() / env.max_episode_length
+    np.testing.assert_allclose(o["privileged"][:, -1].numpy(), t_frac, rtol=1e-6)
+    out = tmp_path / "nt"
+    train("smoothturn", out, num_envs=8, iterations=1, ppo=SMALL_PPO, nthread=1,
+          env_overrides={"actor_time_left": False}, print_fn=lambda s: None)
+    meta = json.loads((out / "policy.json").read_text())
+    assert ["time_left", 1] not in meta["obs_layout"] and meta["obs_dim"] == 52
+    ctrl = PolicyController(out)
+    assert not ctrl.time_left
+    st = env.state
+    acts = []
+    for time_left in (0.5, 30.0):
+        cmd = Commands(lookahead_b=env.tracker.lookahead(st.pose_w), goals_w=env.tracker.goals_w,
+                       num_goals=env.tracker.num_goals, k=env.tracker.k, time_left=np.full(4, time_left),
+                       episode_length=np.full(4, 30.0))
+        ctrl.reset(np.arange(4), cmd, st)
+        acts.append(ctrl.act(st, cmd).q)
+    np.testing.assert_array_equal(acts[0], acts[1])

@@ -270,6 +270,9 @@ class EnvConfig:
     sim: SimConfig = SimConfig(nthread=0)
     randomization: Randomization = field(default_factory=Randomization.training)
     obs_noise: bool = True  #: ABS/legged_gym uniform noise on the actor observation (smoothturn.rl.obs)
+    #: The remaining-time input in the actor's observation (the paper's). False: only the critic
+    #: sees it (as a privileged input), so the policy's actions cannot depend on the time limit.
+    actor_time_left: bool = True
     action_clip: float = 5.0
     #: legged_gym's ``only_positive_rewards``: clip the step reward (all terms with ``clip=True``)
     #: at 0 from below, so that ending an episode early never pays (on for the baseline, whose ABS
@@ -389,7 +392,7 @@ class NavEnv:
                              if t.weight != 0.0]
         self.term_names = [k for k, *_ in self.reward_terms]
         self._episode_sums = {k: np.zeros(B) for k in self.term_names}
-        self._noise_scale = obs_mod.noise_scale(cfg.n_lookahead)
+        self._noise_scale = obs_mod.noise_scale(cfg.n_lookahead, cfg.actor_time_left)
         self._finished = {"goal_success": [], "fall": [], "episode_len": []}
         self.state = self._reset_envs(np.arange(B))
         # Spread resets over the episode so that the batch does not reset in lockstep.
@@ -503,11 +506,14 @@ class NavEnv:
         t_left = 1.0 - self.episode_length_buf.numpy() / self.max_episode_length
         look = self.tracker.lookahead(st.pose_w)
         clean = obs_mod.policy_observation(contact_filt, st.base_ang_vel_b, st.projected_gravity_b, st.joint_pos,
-                                           st.joint_vel, self.actions, t_left, look)
+                                           st.joint_vel, self.actions, t_left if self.cfg.actor_time_left else None,
+                                           look)
         noisy = clean
         if self.cfg.obs_noise:
             noisy = clean + self._noise_scale * self.rng.uniform(-1, 1, clean.shape).astype(np.float32)
-        priv = np.concatenate([st.base_lin_vel_b, st.base_pos_w[:, 2:3], self.sim.friction[:, None],
-                               self.sim.added_mass[:, None]], axis=1).astype(np.float32)
+        priv = [st.base_lin_vel_b, st.base_pos_w[:, 2:3], self.sim.friction[:, None], self.sim.added_mass[:, None]]
+        if not self.cfg.actor_time_left:
+            priv.append(t_left[:, None])
+        priv = np.concatenate(priv, axis=1).astype(np.float32)
         return TensorDict({"policy": torch.from_numpy(noisy), "critic": torch.from_numpy(clean),
                            "privileged": torch.from_numpy(priv)}, batch_size=[B])

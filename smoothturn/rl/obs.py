@@ -2,7 +2,8 @@
 observation and its noise) and deployment (``smoothturn.controllers.policy``), so that the two
 cannot drift apart.
 
-Layout (47 + 3n floats, in table order); each entry is ``(value − offset) × scale``:
+Layout (47 + 3n floats, in table order; 46 + 3n without ``time_left``, see below); each entry is
+``(value − offset) × scale``:
 
 ====================  ====  =====================================================  ==================
 term                  size  value                                                  training noise [1]
@@ -16,6 +17,11 @@ last_action            12   previous policy output (unscaled)                   
 time_left               1   remaining episode time / episode length, in [0, 1]      0
 goal_i (i < n)          3   lookahead goal i (Δx, Δy [m], Δθ [rad]) in the yaw frame  0.05 m, 0.05 m, 0.02 rad
 ====================  ====  =====================================================  ==================
+
+``time_left`` is optional: a policy trained with ``EnvConfig.actor_time_left = False`` has no
+``time_left`` entry in its ``obs_layout`` (its critic still sees the remaining time, as a privileged
+input), so its actions cannot depend on the time limit. The controller reads each policy with the
+layout its ``policy.json`` declares.
 
 [1] Half-width of the uniform noise added to the actor's observation in training (legged_gym /
 ABS values), in the term's own units before scaling. :data:`OBS_VERSION` numbers the layout: a
@@ -60,33 +66,33 @@ GOAL_TERM = ObsTerm("goal", 3, noise=(0.05, 0.05, 0.02))
 _SCALE = {t.name: t.scale for t in PROPRIO_TERMS}
 ANG_VEL_SCALE = _SCALE["base_ang_vel_b"]
 JOINT_VEL_SCALE = _SCALE["joint_vel"]
-PROPRIO_DIM = sum(t.size for t in PROPRIO_TERMS)
 
 
-def terms(n_lookahead: int) -> list[ObsTerm]:
-    """The observation's terms for ``n_lookahead`` goals, in order."""
-    return list(PROPRIO_TERMS) + [ObsTerm(f"goal_{i}", GOAL_TERM.size, GOAL_TERM.scale, GOAL_TERM.noise)
-                                  for i in range(n_lookahead)]
+def terms(n_lookahead: int, time_left: bool = True) -> list[ObsTerm]:
+    """The observation's terms for ``n_lookahead`` goals, in order (without ``time_left`` if not ``time_left``)."""
+    return ([t for t in PROPRIO_TERMS if time_left or t.name != "time_left"]
+            + [ObsTerm(f"goal_{i}", GOAL_TERM.size, GOAL_TERM.scale, GOAL_TERM.noise) for i in range(n_lookahead)])
 
 
-def obs_dim(n_lookahead: int) -> int:
-    return PROPRIO_DIM + GOAL_TERM.size * n_lookahead
+def obs_dim(n_lookahead: int, time_left: bool = True) -> int:
+    return sum(t.size for t in terms(n_lookahead, time_left))
 
 
-def layout(n_lookahead: int) -> list[tuple[str, int]]:
+def layout(n_lookahead: int, time_left: bool = True) -> list[tuple[str, int]]:
     """``[(name, size), ...]`` of the observation for ``n_lookahead`` goals (stored in exports)."""
-    return [(t.name, t.size) for t in terms(n_lookahead)]
+    return [(t.name, t.size) for t in terms(n_lookahead, time_left)]
 
 
-def noise_scale(n_lookahead: int) -> np.ndarray:
+def noise_scale(n_lookahead: int, time_left: bool = True) -> np.ndarray:
     """``(obs_dim,)`` float32 half-widths of the training noise, in observation (scaled) units."""
     return np.concatenate([np.broadcast_to(np.asarray(t.noise, dtype=float) * t.scale, (t.size,))
-                           for t in terms(n_lookahead)]).astype(np.float32)
+                           for t in terms(n_lookahead, time_left)]).astype(np.float32)
 
 
 def policy_observation(contact_filt, ang_vel_b, gravity_b, joint_pos, joint_vel, last_action, time_left_frac,
                        lookahead_b) -> np.ndarray:
-    """``(B, 47 + 3n)`` float32 observation from batch-first arrays (see the module table)."""
+    """``(B, 47 + 3n)`` float32 observation from batch-first arrays (see the module table);
+    ``time_left_frac=None`` leaves the ``time_left`` term out (``(B, 46 + 3n)``)."""
     B = contact_filt.shape[0]
     values = {
         "foot_contact": contact_filt.astype(np.float32),
@@ -95,9 +101,10 @@ def policy_observation(contact_filt, ang_vel_b, gravity_b, joint_pos, joint_vel,
         "joint_pos": joint_pos - go2.DEFAULT_JOINT_POS,
         "joint_vel": joint_vel,
         "last_action": last_action,
-        "time_left": np.asarray(time_left_frac, dtype=np.float64).reshape(B, 1),
+        "time_left": None if time_left_frac is None else np.asarray(time_left_frac, dtype=np.float64).reshape(B, 1),
     }
-    blocks = [values[t.name] * t.scale if t.scale != 1.0 else values[t.name] for t in PROPRIO_TERMS]
+    blocks = [values[t.name] * t.scale if t.scale != 1.0 else values[t.name] for t in PROPRIO_TERMS
+              if values[t.name] is not None]
     goals = lookahead_b.reshape(B, -1)
     blocks.append(goals * GOAL_TERM.scale if GOAL_TERM.scale != 1.0 else goals)
     return np.concatenate(blocks, axis=1).astype(np.float32)

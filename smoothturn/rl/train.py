@@ -212,8 +212,8 @@ def export_policy(out_dir: Path, runner, env_cfg: EnvConfig, extra: dict) -> Pat
     meta = {
         "task": env_cfg.task,
         "obs_version": obs_mod.OBS_VERSION,
-        "obs_dim": obs_mod.obs_dim(env_cfg.n_lookahead),
-        "obs_layout": obs_mod.layout(env_cfg.n_lookahead),
+        "obs_dim": obs_mod.obs_dim(env_cfg.n_lookahead, env_cfg.actor_time_left),
+        "obs_layout": obs_mod.layout(env_cfg.n_lookahead, env_cfg.actor_time_left),
         "n_lookahead": env_cfg.n_lookahead,
         "num_goals": env_cfg.num_goals,
         "default_joint_pos": go2.DEFAULT_JOINT_POS.tolist(),
