@@ -26,12 +26,12 @@ NUM_JOINTS = 12
 DEFAULT_JOINT_POS = np.array([0.068, 0.785, -1.44, -0.068, 0.785, -1.44,
                               0.068, 0.785, -1.44, -0.068, 0.785, -1.44])
 #: Base height of the SRDF's standing state [m] (feet ~on the ground).
+STANDING_HEIGHT = 0.335
 #: The policies' joint PD gains [N·m/rad, N·m·s/rad] (legged_gym's Go2), also the model actuators' defaults.
 PD_KP, PD_KD = 25.0, 0.6
 #: PD gains [N·m/rad, N·m·s/rad] of the stand pose held by the `stand` controller, the evaluator's
 #: pre-episode settle and the MPC's fallback (stiffer than the policies' kp 25 / kd 0.6).
 STAND_KP, STAND_KD = 60.0, 3.0
-STANDING_HEIGHT = 0.335
 
 #: Motor limits from the URDF (<limit effort, velocity>), per (hip, thigh, calf).
 TORQUE_LIMIT = np.tile([23.7, 23.7, 45.43], 4)  # N·m
