@@ -98,6 +98,21 @@ def test_reward_terms_on_hand_made_states():
     far = _ctx(state={"joint_pos": q0 + 0.1}, d_xy=np.array([1.0]), heading_err=np.array([0.1]))
     assert env_mod.stand(near, radius=0.25, yaw=0.5)[0] == pytest.approx(1.2)
     assert env_mod.stand(far, radius=0.25, yaw=0.5)[0] == 0.0
+    # ABS's forms as parameters: stand toward default + bias in the last gate_s seconds only
+    q = q0 + np.tile([0.0, 0.2, -0.3], 4)
+    at_goal = dict(d_xy=np.array([0.1, 0.1]), heading_err=np.array([3.0, 3.0]))
+    ctx = _ctx(state={"joint_pos": np.vstack([q, q0])}, t_left=np.array([0.5, 0.5]), **at_goal)
+    np.testing.assert_allclose(env_mod.stand(ctx, radius=0.5, yaw=4.0, gate_s=1.0, bias=(0.0, 0.2, -0.3)),
+                               [0.0, 4 * (0.2 + 0.3)])  # at the biased pose 0; at q0 four legs × (0.2 + 0.3)
+    ctx.t_left = np.array([2.0, 2.0])
+    np.testing.assert_allclose(env_mod.stand(ctx, radius=0.5, yaw=4.0, gate_s=1.0, bias=(0.0, 0.2, -0.3)), [0, 0])
+    # stall only while facing away when facing_cos is given; termination 5x near the goal at the end
+    pose = np.array([[0.0, 0, 0], [0.0, 0, np.pi]])
+    ctx = _ctx(state={"planar_speed": np.zeros(2), "yaw_rate": np.zeros(2), "pose_w": pose},
+               goal_w=np.array([[3.0, 0, 0]] * 2), d_xy=np.array([3.0, 3.0]))
+    assert env_mod.stall(ctx, speed=0.1, yaw_rate=0.1, distance=2.0, facing_cos=-0.25).tolist() == [0, 1]
+    ctx = _ctx(fallen=np.array([True, True, False]), t_left=np.array([0.5, 3.0, 0.5]), d_xy=np.array([0.2, 0.2, 0.2]))
+    assert env_mod.termination(ctx, near_goal_extra=4.0, gate_s=1.0, radius=0.5).tolist() == [5.0, 1.0, 0.0]
     # agility: 4.5 m/s forward toward a far goal → 1; inside 0.5 m → 1; facing away → 0
     vb = np.array([[4.5, 0, 0], [0.0, 0, 0], [4.5, 0, 0]])
     pose = np.array([[0.0, 0, 0], [0.0, 0, 0], [0.0, 0, np.pi]])

@@ -58,6 +58,7 @@ class RewardContext:
     d_xy: np.ndarray  #: (B,) distance to the current goal [m]
     heading_err: np.ndarray  #: (B,) [rad]
     t_left: np.ndarray  #: (B,) remaining episode time [s]
+    t_elapsed: np.ndarray  #: (B,) time since the episode started [s]
     joint_range: np.ndarray  #: (12, 2) hard joint limits [rad]
 
 
@@ -105,16 +106,32 @@ def agility(ctx, v_max: float, heading_tol: float, radius: float):
     return np.where(ctx.d_xy > radius, far, 1.0)
 
 
-def stall(ctx, speed: float, yaw_rate: float, distance: float):
-    """ABS: 1 when slower than ``speed`` and ``yaw_rate`` while farther than ``distance`` from the goal."""
+def _goal_bearing_cos(ctx):
+    """cos of the angle between the robot's heading and the direction to the goal."""
+    pose, goal = ctx.state.pose_w, ctx.goal_w
+    return np.cos(np.arctan2(goal[:, 1] - pose[:, 1], goal[:, 0] - pose[:, 0]) - pose[:, 2])
+
+
+def stall(ctx, speed: float, yaw_rate: float, distance: float, facing_cos: float | None = None):
+    """ABS ``nomove``: 1 when slower than ``speed`` and ``yaw_rate`` while farther than ``distance``
+    from the goal; with ``facing_cos``, only while the goal's bearing has a cosine below it (facing away)."""
     st = ctx.state
-    return ((st.planar_speed < speed) & (np.abs(st.yaw_rate) < yaw_rate) & (ctx.d_xy > distance)).astype(float)
+    still = (st.planar_speed < speed) & (np.abs(st.yaw_rate) < yaw_rate) & (ctx.d_xy > distance)
+    if facing_cos is not None:
+        still &= _goal_bearing_cos(ctx) < facing_cos
+    return still.astype(float)
 
 
-def stand(ctx, radius: float, yaw: float):
-    """ABS: joint pose error from the default pose when at the goal (d < ``radius``, |Δθ| < ``yaw``)."""
+def stand(ctx, radius: float, yaw: float, gate_s: float | None = None, bias: tuple | None = None):
+    """ABS ``stand_still_pos``: joint pose error from the default pose (+ ``bias`` per (hip, thigh,
+    calf), ABS: (0, 0.2, −0.3)) when at the goal (d < ``radius``, |Δθ| < ``yaw``); with ``gate_s``,
+    only in the episode's last ``gate_s`` seconds and ÷ ``gate_s`` (ABS's duration mask)."""
     near = (ctx.d_xy < radius) & (np.abs(ctx.heading_err) < yaw)
-    return np.sum(np.abs(ctx.state.joint_pos - go2.DEFAULT_JOINT_POS), axis=1) * near
+    target = go2.DEFAULT_JOINT_POS if bias is None else go2.DEFAULT_JOINT_POS + np.tile(bias, 4)
+    r = np.sum(np.abs(ctx.state.joint_pos - target), axis=1) * near
+    if gate_s is not None:
+        r = r * (ctx.t_left < gate_s) / gate_s
+    return r
 
 
 def torques(ctx):
@@ -170,14 +187,19 @@ def torque_limits(ctx, soft: float):
     return np.sum(np.clip(np.abs(ctx.tau) - soft * go2.TORQUE_LIMIT, 0, None), axis=1)
 
 
-def no_contact(ctx):
-    """1 when no foot touches the ground."""
-    return (~ctx.state.foot_contact.any(axis=1)).astype(float)
+def no_contact(ctx, after_s: float = 0.0):
+    """1 when no foot touches the ground (after the episode's first ``after_s`` seconds; ABS 0.5)."""
+    r = (~ctx.state.foot_contact.any(axis=1)).astype(float)
+    return r * (ctx.t_elapsed > after_s) if after_s > 0 else r
 
 
-def termination(ctx):
-    """1 on a fall."""
-    return ctx.fallen.astype(float)
+def termination(ctx, near_goal_extra: float = 0.0, gate_s: float = 1.0, radius: float = 0.5):
+    """1 on a fall; ABS adds ``near_goal_extra`` (4: a 5× penalty) for a fall within ``radius`` of
+    the goal in the episode's last ``gate_s`` seconds (× 1/``gate_s``, its duration mask)."""
+    r = ctx.fallen.astype(float)
+    if near_goal_extra:
+        r = r * (1.0 + near_goal_extra * (ctx.t_left < gate_s) / gate_s * (ctx.d_xy < radius))
+    return r
 
 
 @dataclass(frozen=True)
@@ -486,7 +508,8 @@ class NavEnv:
             state=st, tau=tau, fallen=fallen, actions=self.actions, last_actions=self.last_actions,
             last_dq=self.last_dq, dt=self.dt, tracker=self.tracker, goal_w=goal,
             d_xy=np.linalg.norm(goal[:, :2] - pose[:, :2], axis=1), heading_err=wrap_to_pi(pose[:, 2] - goal[:, 2]),
-            t_left=(self.max_episode_length - self.episode_length_buf.numpy()) * self.dt, joint_range=self.joint_range)
+            t_left=(self.max_episode_length - self.episode_length_buf.numpy()) * self.dt,
+            t_elapsed=self.episode_length_buf.numpy() * self.dt, joint_range=self.joint_range)
         total = np.zeros(self.num_envs)
         unclipped = np.zeros(self.num_envs)
         for name, weight, func, params, clip in self.reward_terms:
