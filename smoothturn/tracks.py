@@ -93,10 +93,8 @@ BUDGET_SPEED, BUDGET_TURN_RATE = 1.0, 2.0
 
 def default_time_limit(track: Track) -> float:
     """The time limit [s] of a track that names none: the paper's 10 s for its four tracks, else
-    ``max(10 s, length / 1 m/s + turning / 2 rad/s)`` (:meth:`Track.length`, :meth:`Track.turning`).
-
-    The budget is generous on purpose (the shipped MPC averages 1.1–1.3 m/s on the paper's tracks,
-    SmoothTurn 2 m/s): a time limit is there to end episodes that are stuck, not to race.
+    ``max(10 s, length / 1 m/s + turning / 2 rad/s)`` (:meth:`Track.length`, :meth:`Track.turning`):
+    a generous budget that ends stuck episodes rather than racing (docs/eval.md).
     """
     paper = BUILTIN_TRACKS.get(track.name)
     if paper is not None and np.array_equal(paper.goals_w, track.goals_w) and np.array_equal(paper.start_w,
