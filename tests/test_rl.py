@@ -304,3 +304,67 @@ def test_policy_without_time_input_ignores_the_time_limit(tmp_path):
         ctrl.reset(np.arange(4), cmd, st)
         acts.append(ctrl.act(st, cmd).q)
     np.testing.assert_array_equal(acts[0], acts[1])
+
+
+def test_mirror_maps_match_a_physically_mirrored_robot():
+    """The observation table's mirror of a state's observation equals the observation of the
+    mirrored state built in MuJoCo (y → −y: position, quaternion, velocities, joints)."""
+    from smoothturn.sim import Randomization, SimConfig, Simulation
+
+    assert np.allclose(go2.DEFAULT_JOINT_POS[obs_mod.ACTION_MIRROR[0]] * obs_mod.ACTION_MIRROR[1],
+                       go2.DEFAULT_JOINT_POS)  # the stand pose is mirror-symmetric
+    sim = Simulation(2, SimConfig(nthread=1), Randomization(init_lin_vel=0.5, init_ang_vel=0.5, init_yaw=0.5), seed=3)
+    sim.reset(np.arange(2), np.array([[0.3, 0.2, 0.4], [0.0, 0.0, 0.0]]))
+    rng = np.random.default_rng(0)
+    for _ in range(5):
+        sim.step(_pd_command(go2.DEFAULT_JOINT_POS + 0.2 * rng.standard_normal((2, 12))))
+    nq = sim.model.nq
+    qpos, qvel = sim.state[0, 1:1 + nq].copy(), sim.state[0, 1 + nq:1 + nq + sim.model.nv].copy()
+    jp, js = obs_mod.ACTION_MIRROR
+    mq, mv = qpos.copy(), qvel.copy()
+    mq[1] = -qpos[1]
+    mq[3:7] = qpos[3:7] * [1, -1, 1, -1]
+    mq[7:] = qpos[7:][jp] * js
+    mv[0:3] = qvel[0:3] * [1, -1, 1]
+    mv[3:6] = qvel[3:6] * [-1, 1, -1]
+    mv[6:] = qvel[6:][jp] * js
+    sim.state[1] = sim._make_state(mq, mv)
+    sim.joint_offset[:] = 0.0
+    st = sim.get_state()
+    contact = np.array([[True, False, False, True]] * 2)
+    contact[1] = contact[0][list(obs_mod._LEG_SWAP)]
+    last = rng.standard_normal((2, 12))
+    last[1] = last[0][jp] * js
+    look = rng.standard_normal((2, 2, 3))
+    look[1] = look[0] * [1, -1, -1]
+    o = obs_mod.policy_observation(contact, st.base_ang_vel_b, st.projected_gravity_b, st.joint_pos, st.joint_vel,
+                                   last, np.array([0.3, 0.3]), look)
+    perm, sign = obs_mod.mirror_map(obs_mod.terms(2))
+    np.testing.assert_allclose(o[0][perm] * sign, o[1], atol=1e-5)
+    pperm, psign = obs_mod.mirror_map(obs_mod.privileged_terms(False))
+    priv = np.concatenate([st.base_lin_vel_b, st.base_pos_w[:, 2:3], np.ones((2, 2)), np.full((2, 1), 0.3)], 1)
+    np.testing.assert_allclose(priv[0][pperm] * psign, priv[1], atol=1e-9)
+
+
+def _pd_command(q):
+    from smoothturn.sim import MotorCommand
+    return MotorCommand.pd(q, obs_mod.KP, obs_mod.KD)
+
+
+def test_mirror_augmentation_doubles_batches_and_is_an_involution(tmp_path):
+    from smoothturn.rl.symmetry import mirror_augmentation
+
+    env = NavEnv(EnvConfig.for_task("smoothturn", num_envs=4, actor_time_left=False))
+    obs = env.get_observations()
+    acts = torch.randn(4, 12)
+    o2, a2 = mirror_augmentation(env, obs, acts)
+    assert o2.batch_size[0] == 8 and a2.shape == (8, 12)
+    torch.testing.assert_close(o2["policy"][:4], obs["policy"])
+    o4, a4 = mirror_augmentation(env, o2[4:], a2[4:])
+    for k in ("policy", "critic", "privileged"):
+        torch.testing.assert_close(o4[k][4:], obs[k])  # mirrored twice = the original
+    torch.testing.assert_close(a4[4:], acts)
+    s = train("smoothturn", tmp_path / "sym", num_envs=8, iterations=1, nthread=1, print_fn=lambda s: None,
+              ppo=PPOConfig(num_steps_per_env=4, num_learning_epochs=1, num_mini_batches=1, hidden_dims=(32, 32),
+                            symmetry=True))
+    assert s["iterations"] == 1

@@ -415,6 +415,10 @@ class NavEnv:
         self.term_names = [k for k, *_ in self.reward_terms]
         self._episode_sums = {k: np.zeros(B) for k in self.term_names}
         self._noise_scale = obs_mod.noise_scale(cfg.n_lookahead, cfg.actor_time_left)
+        actor = obs_mod.terms(cfg.n_lookahead, cfg.actor_time_left)
+        #: (perm, sign) left-right mirror of each observation group (smoothturn.rl.symmetry)
+        self.mirror_maps = {"policy": obs_mod.mirror_map(actor), "critic": obs_mod.mirror_map(actor),
+                            "privileged": obs_mod.mirror_map(obs_mod.privileged_terms(cfg.actor_time_left))}
         self._finished = {"goal_success": [], "fall": [], "episode_len": []}
         self.state = self._reset_envs(np.arange(B))
         # Spread resets over the episode so that the batch does not reset in lockstep.
@@ -534,9 +538,10 @@ class NavEnv:
         noisy = clean
         if self.cfg.obs_noise:
             noisy = clean + self._noise_scale * self.rng.uniform(-1, 1, clean.shape).astype(np.float32)
-        priv = [st.base_lin_vel_b, st.base_pos_w[:, 2:3], self.sim.friction[:, None], self.sim.added_mass[:, None]]
-        if not self.cfg.actor_time_left:
-            priv.append(t_left[:, None])
-        priv = np.concatenate(priv, axis=1).astype(np.float32)
+        values = {"base_lin_vel_b": st.base_lin_vel_b, "base_height": st.base_pos_w[:, 2:3],
+                  "friction": self.sim.friction[:, None], "added_mass": self.sim.added_mass[:, None],
+                  "time_left": t_left[:, None]}
+        priv = np.concatenate([values[t.name] for t in obs_mod.privileged_terms(self.cfg.actor_time_left)],
+                              axis=1).astype(np.float32)
         return TensorDict({"policy": torch.from_numpy(noisy), "critic": torch.from_numpy(clean),
                            "privileged": torch.from_numpy(priv)}, batch_size=[B])

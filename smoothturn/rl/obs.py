@@ -42,27 +42,43 @@ ACTION_SCALE = 0.25
 KP, KD = go2.PD_KP, go2.PD_KD
 
 
+#: How a term maps under the robot's left-right mirror (the x-z plane of the base: y → −y):
+#: ``legs``: one value per leg, FL↔FR and RL↔RR; ``joints``: 12 joint values, legs swapped and hip
+#: angles negated; ``vector``: (x, −y, z); ``pseudovector`` (angular velocity): (−x, y, −z);
+#: ``goal``: (Δx, −Δy, −Δθ); ``none``: unchanged.
+MIRRORS = ("legs", "joints", "vector", "pseudovector", "goal", "none")
+
+
 @dataclass(frozen=True)
 class ObsTerm:
     """One block of the observation: ``size`` floats of ``(value − offset) × scale``; ``noise`` is
-    the half-width of the training noise in the value's units (scalar or per element)."""
+    the half-width of the training noise in the value's units (scalar or per element); ``mirror``
+    is the term's left-right mirror (:data:`MIRRORS`)."""
 
     name: str
     size: int
     scale: float = 1.0
     noise: float | tuple[float, ...] = 0.0
+    mirror: str = "none"
 
 
 PROPRIO_TERMS = (
-    ObsTerm("foot_contact", 4),
-    ObsTerm("base_ang_vel_b", 3, scale=0.25, noise=0.2),
-    ObsTerm("projected_gravity_b", 3, noise=0.05),
-    ObsTerm("joint_pos", 12, noise=0.01),  # offset: go2.DEFAULT_JOINT_POS
-    ObsTerm("joint_vel", 12, scale=0.05, noise=1.5),
-    ObsTerm("last_action", 12),
+    ObsTerm("foot_contact", 4, mirror="legs"),
+    ObsTerm("base_ang_vel_b", 3, scale=0.25, noise=0.2, mirror="pseudovector"),
+    ObsTerm("projected_gravity_b", 3, noise=0.05, mirror="vector"),
+    ObsTerm("joint_pos", 12, noise=0.01, mirror="joints"),  # offset: go2.DEFAULT_JOINT_POS (mirror-symmetric)
+    ObsTerm("joint_vel", 12, scale=0.05, noise=1.5, mirror="joints"),
+    ObsTerm("last_action", 12, mirror="joints"),
     ObsTerm("time_left", 1),
 )
-GOAL_TERM = ObsTerm("goal", 3, noise=(0.05, 0.05, 0.02))
+GOAL_TERM = ObsTerm("goal", 3, noise=(0.05, 0.05, 0.02), mirror="goal")
+#: The critic's privileged input after its copy of the (noise-free) actor observation.
+PRIVILEGED_TERMS = (
+    ObsTerm("base_lin_vel_b", 3, mirror="vector"),
+    ObsTerm("base_height", 1),
+    ObsTerm("friction", 1),
+    ObsTerm("added_mass", 1),
+)
 _SCALE = {t.name: t.scale for t in PROPRIO_TERMS}
 ANG_VEL_SCALE = _SCALE["base_ang_vel_b"]
 JOINT_VEL_SCALE = _SCALE["joint_vel"]
@@ -71,7 +87,45 @@ JOINT_VEL_SCALE = _SCALE["joint_vel"]
 def terms(n_lookahead: int, time_left: bool = True) -> list[ObsTerm]:
     """The observation's terms for ``n_lookahead`` goals, in order (without ``time_left`` if not ``time_left``)."""
     return ([t for t in PROPRIO_TERMS if time_left or t.name != "time_left"]
-            + [ObsTerm(f"goal_{i}", GOAL_TERM.size, GOAL_TERM.scale, GOAL_TERM.noise) for i in range(n_lookahead)])
+            + [ObsTerm(f"goal_{i}", GOAL_TERM.size, GOAL_TERM.scale, GOAL_TERM.noise, GOAL_TERM.mirror)
+               for i in range(n_lookahead)])
+
+
+def privileged_terms(actor_time_left: bool = True) -> list[ObsTerm]:
+    """The critic's privileged terms; the remaining time joins them when the actor does not see it."""
+    return list(PRIVILEGED_TERMS) + ([] if actor_time_left else [ObsTerm("time_left", 1)])
+
+
+_LEG_SWAP = (1, 0, 3, 2)  # FL FR RL RR → FR FL RR RL
+
+
+def mirror_map(term_list: list[ObsTerm]) -> tuple[np.ndarray, np.ndarray]:
+    """``(perm, sign)`` with ``mirrored = x[..., perm] * sign`` for the concatenation of ``term_list``."""
+    perm, sign = [], []
+    start = 0
+    for t in term_list:
+        if t.mirror == "legs":
+            p, s = list(_LEG_SWAP), [1.0] * 4
+        elif t.mirror == "joints":
+            p = [3 * leg + j for leg in _LEG_SWAP for j in range(3)]
+            s = [-1.0, 1.0, 1.0] * 4
+        elif t.mirror in ("vector", "pseudovector", "goal"):
+            p = [0, 1, 2]
+            s = {"vector": [1.0, -1.0, 1.0], "pseudovector": [-1.0, 1.0, -1.0], "goal": [1.0, -1.0, -1.0]}[t.mirror]
+        elif t.mirror == "none":
+            p, s = list(range(t.size)), [1.0] * t.size
+        else:
+            raise ValueError(f"observation term {t.name!r}: unknown mirror {t.mirror!r}; expected one of {MIRRORS}")
+        if len(p) != t.size:
+            raise ValueError(f"observation term {t.name!r}: mirror {t.mirror!r} needs size {len(p)}, not {t.size}")
+        perm += [start + i for i in p]
+        sign += s
+        start += t.size
+    return np.array(perm), np.array(sign, dtype=np.float32)
+
+
+#: Mirror of the 12 actions (joint targets): legs swapped, hips negated.
+ACTION_MIRROR = mirror_map([ObsTerm("action", 12, mirror="joints")])
 
 
 def obs_dim(n_lookahead: int, time_left: bool = True) -> int:

@@ -55,6 +55,9 @@ class PPOConfig:
     hidden_dims: tuple[int, ...] = (512, 256, 128)
     init_std: float = 1.0
     save_interval: int = 50  #: iterations between checkpoints (rsl-rl's ``save_interval``)
+    #: Left-right mirror data augmentation in every PPO mini-batch (rsl-rl's ``symmetry_cfg``;
+    #: :mod:`smoothturn.rl.symmetry`)
+    symmetry: bool = False
 
     @classmethod
     def from_dict(cls, d: dict, base: "PPOConfig | None" = None) -> "PPOConfig":
@@ -76,7 +79,10 @@ class PPOConfig:
                           "num_mini_batches": self.num_mini_batches, "clip_param": self.clip_param,
                           "gamma": self.gamma, "lam": self.lam, "value_loss_coef": self.value_loss_coef,
                           "entropy_coef": self.entropy_coef, "learning_rate": self.learning_rate,
-                          "schedule": "adaptive", "desired_kl": self.desired_kl, "max_grad_norm": self.max_grad_norm},
+                          "schedule": "adaptive", "desired_kl": self.desired_kl, "max_grad_norm": self.max_grad_norm,
+                          "symmetry_cfg": ({"use_data_augmentation": True, "use_mirror_loss": False,
+                                            "data_augmentation_func": "smoothturn.rl.symmetry:mirror_augmentation"}
+                                           if self.symmetry else None)},
             "actor": {**model, "distribution_cfg": {"class_name": "GaussianDistribution", "init_std": self.init_std}},
             "critic": dict(model),
             "check_for_nan": True,
