@@ -21,6 +21,7 @@ from .ruckig_planner import (
     StopAndGoPlanner,
     pass_through_velocities,
     plan_through_goals,
+    unwrap_goal_yaws,
 )
 
 __all__ = [
@@ -33,4 +34,5 @@ __all__ = [
     "StopAndGoPlanner",
     "pass_through_velocities",
     "plan_through_goals",
+    "unwrap_goal_yaws",
 ]

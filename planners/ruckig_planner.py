@@ -53,6 +53,7 @@ __all__ = [
     "ChainTrajectory",
     "plan_through_goals",
     "pass_through_velocities",
+    "unwrap_goal_yaws",
     "LookaheadPlanner",
     "StopAndGoPlanner",
 ]
@@ -119,6 +120,22 @@ class PlannerConfig:
     replan_yaw_error: float = 0.5
     dt: float = 0.02
     horizon_steps: int = 10
+    #: "independent": yaw is its own time-optimal jerk-limited move per segment (the heading turns
+    #: as fast as the yaw limits allow after a goal, then holds the next goal's yaw; the goal is
+    #: passed when both position and yaw have arrived). "synchronized": yaw time-synchronized
+    #: with the position (the heading turns over the whole segment, the earlier behaviour).
+    yaw_timing: str = "synchronized"
+    #: pass speeds searched at each goal, as fractions of the rule's speed (module docstring);
+    #: () keeps the rule's speed
+    pass_speed_fractions: tuple[float, ...] = (1.0, 0.8, 0.6)
+    #: pass directions searched at each goal, offsets (rad) from the bisector toward the next segment
+    pass_direction_offsets: tuple[float, ...] = (0.0, math.radians(15.0), -math.radians(15.0))
+    #: goal missed: this long after a goal's planned pass time with the goal not reached, the
+    #: planner replans to that goal alone, reached at rest (the stop switch can then fire) [s]
+    miss_grace: float = 0.35
+    #: bound on planar speed × |yaw rate| [m·rad/s²] along every segment (inf: none): a segment
+    #: whose reference turns the heading fast while moving fast is stretched in time
+    turn_speed_product: float = math.inf
 
     def __post_init__(self):
         if not (callable(self.corner_speed_rule) or self.corner_speed_rule == "cos_half"):
@@ -137,6 +154,12 @@ class PlannerConfig:
             raise ValueError("PlannerConfig.acc_split_angles must be non-empty, each in (0, π/2) rad")
         if int(self.horizon_steps) < 1:
             raise ValueError("PlannerConfig.horizon_steps must be >= 1")
+        if self.yaw_timing not in ("independent", "synchronized"):
+            raise ValueError(f"PlannerConfig.yaw_timing must be 'independent' or 'synchronized', got {self.yaw_timing!r}")
+        if not all(0.0 < f <= 1.0 for f in self.pass_speed_fractions):
+            raise ValueError("PlannerConfig.pass_speed_fractions must each be in (0, 1]")
+        if not (math.isfinite(self.miss_grace) and self.miss_grace >= 0.0):
+            raise ValueError("PlannerConfig.miss_grace must be finite and >= 0")
 
     def corner_speed(self, turn: float) -> float:
         """Speed (m/s) allowed through a goal where the path turns by ``|turn|`` rad."""
@@ -166,10 +189,11 @@ class Reference:
 
 @dataclass(frozen=True)
 class _Segment:
-    traj: Trajectory
+    traj: Trajectory  # 3 DoF (u, w, yaw), or 2 DoF (u, w) when yaw_traj is given
     rot: np.ndarray  # (2, 2) columns: along-track u, cross-track w (world frame)
     t0: float  # start time relative to the chain start, s
     duration: float
+    yaw_traj: Trajectory | None = None  # 1-DoF yaw move, its own (shorter or equal) duration
 
 
 class ChainTrajectory:
@@ -223,7 +247,15 @@ class ChainTrajectory:
         segs = self._segments
         for n, (i, tt) in enumerate(zip(idx.tolist(), tau.tolist())):
             seg = segs[i]
-            raw[n] = seg.traj.at_time(min(max(tt - seg.t0, 0.0), seg.duration))
+            ts = min(max(tt - seg.t0, 0.0), seg.duration)
+            if seg.yaw_traj is None:
+                raw[n] = seg.traj.at_time(ts)
+            else:
+                raw[n, :, :2] = seg.traj.at_time(ts)
+                ty = seg.yaw_traj.duration
+                raw[n, :, 2] = [v[0] for v in seg.yaw_traj.at_time(min(ts, ty))]
+                if ts >= ty:  # the heading has arrived: it holds (rate and acceleration 0)
+                    raw[n, 1:, 2] = 0.0
             after[n] = tt > seg.t0 + seg.duration  # after the end: hold the final pose at rest
         rot = self._rots[idx]  # (T, 2, 2)
         out = raw.copy()
@@ -255,11 +287,38 @@ def _unit(d: np.ndarray, fallback: np.ndarray) -> np.ndarray:
     return d / n if n > 1e-9 else fallback
 
 
+def unwrap_goal_yaws(start_yaw: float, goals_w, start_xy=None) -> np.ndarray:
+    """Continuous target yaws (N,) rad for ``goals_w`` (N, 3): each goal's yaw the short way from the
+    previous target (the first from ``start_yaw``).
+
+    A heading change of (nearly) 180° has no short way; it turns toward the side of the goal's
+    position (left if the goal lies left of the previous heading), so the direction does not flip
+    with noise in the measured yaw. The planner unwraps once per goal sequence and replans keep
+    these targets, so a replan never reverses a turn under way.
+    """
+    goals = _check_goals(goals_w)
+    prev_xy = np.zeros(2) if start_xy is None else np.asarray(start_xy, dtype=float)[:2]
+    out = np.empty(goals.shape[0])
+    prev = float(start_yaw)
+    for i, g in enumerate(goals):
+        d = float(_wrap(g[2] - prev))
+        if abs(d) > math.pi - math.radians(3.0):
+            rel = g[:2] - prev_xy
+            side = math.cos(prev) * rel[1] - math.sin(prev) * rel[0]
+            if abs(side) > 1e-3:
+                d = math.copysign(abs(d), side)
+        prev = prev + d
+        out[i] = prev
+        prev_xy = g[:2]
+    return out
+
+
 def pass_through_velocities(start_xy, start_vel_xy, goals_w, config: PlannerConfig) -> np.ndarray:
-    """Planar velocity (N, 2) m/s (world) at which each goal is passed; the last is zero.
+    """Planar velocity (N, 2) m/s (world) at which each goal is passed by the rule; the last is zero.
 
     start_xy, start_vel_xy: (2,) start position m and planar velocity m/s; goals_w: (N, 3).
-    Implements the lookahead rule of the module docstring (all zeros when ``lookahead`` is off).
+    Implements the lookahead rule of the module docstring (all zeros when ``lookahead`` is off);
+    :func:`plan_through_goals` searches below these speeds for the fastest chain.
     """
     goals = _check_goals(goals_w)
     lim = config.limits
@@ -277,6 +336,10 @@ def pass_through_velocities(start_xy, start_vel_xy, goals_w, config: PlannerConf
     for i in range(n - 1):
         turn = abs(float(_wrap(math.atan2(dirs[i + 1][1], dirs[i + 1][0]) - math.atan2(dirs[i][1], dirs[i][0]))))
         speed[i] = min(config.corner_speed(turn), v_top)
+        if math.isfinite(config.turn_speed_product):  # the next segment turns the heading by dpsi
+            dpsi = abs(float(_wrap(goals[i + 1, 2] - goals[i, 2])))
+            if dpsi > 1e-6:  # mean speed L/T and yaw rate dpsi/T with L dpsi / T^2 <= C
+                speed[i] = min(speed[i], math.sqrt(config.turn_speed_product * lengths[i + 1] / dpsi))
     for i in range(n - 2, -1, -1):  # backward: the goals after i must stay reachable
         speed[i] = min(speed[i], math.sqrt(speed[i + 1] ** 2 + 2.0 * a_eff * lengths[i + 1]))
     v_prev = min(float(np.linalg.norm(start_vel_xy)), lim.v_max)
@@ -306,9 +369,117 @@ def _solve(inp: InputParameter, ndof: int = 3) -> Trajectory:
     return traj
 
 
+def _yaw_move(yaw0: float, rate0: float, acc0: float, target: float, lim: PlannerLimits) -> Trajectory:
+    """Time-optimal jerk-limited 1-DoF yaw move from (yaw0, rate0, acc0) to ``target`` at rest."""
+    inp = InputParameter(1)
+    inp.current_position, inp.current_velocity = [yaw0], [float(np.clip(rate0, -lim.yaw_rate_max, lim.yaw_rate_max))]
+    inp.current_acceleration = [float(np.clip(acc0, -lim.yaw_acc_max, lim.yaw_acc_max))]
+    inp.target_position, inp.target_velocity, inp.target_acceleration = [target], [0.0], [0.0]
+    inp.max_velocity, inp.max_acceleration, inp.max_jerk = [lim.yaw_rate_max], [lim.yaw_acc_max], [lim.yaw_jerk_max]
+    return _solve(inp, 1)
+
+
+def _yaw_move_min(yaw0, rate0, acc0, target, lim: PlannerLimits, duration: float) -> Trajectory:
+    """:func:`_yaw_move` stretched to at least ``duration`` s."""
+    inp = InputParameter(1)
+    inp.current_position, inp.current_velocity = [yaw0], [float(np.clip(rate0, -lim.yaw_rate_max, lim.yaw_rate_max))]
+    inp.current_acceleration = [float(np.clip(acc0, -lim.yaw_acc_max, lim.yaw_acc_max))]
+    inp.target_position, inp.target_velocity, inp.target_acceleration = [target], [0.0], [0.0]
+    inp.max_velocity, inp.max_acceleration, inp.max_jerk = [lim.yaw_rate_max], [lim.yaw_acc_max], [lim.yaw_jerk_max]
+    inp.minimum_duration = float(duration)
+    return _solve(inp, 1)
+
+
+def _segment(pos, vel, acc, goal_xy, yaw_target, v1_w, config: PlannerConfig, splits=None,
+             min_duration: float | None = None):
+    """One segment from (pos (3,), vel (3,), acc (3,)) to ``goal_xy`` passed at ``v1_w`` (2,) with
+    heading ``yaw_target``. Returns ``(traj, yaw_traj or None, rot, duration, v1_w used)``."""
+    lim = config.limits
+    independent = config.yaw_timing == "independent"
+    heading = np.array([math.cos(yaw_target), math.sin(yaw_target)])
+    u = _unit(goal_xy - pos[:2], _unit(vel[:2], heading))
+    rot = np.column_stack([u, [-u[1], u[0]]])  # world <- segment frame
+    v0_uv = rot.T @ vel[:2]
+    v1_uv = rot.T @ np.asarray(v1_w, dtype=float)
+    a0_uv = rot.T @ acc[:2]
+    cross = max(abs(v0_uv[1]), abs(v1_uv[1])) / lim.v_max
+    alpha = max(config.cross_angle_min, math.asin(min(cross, 1.0)))
+    share = np.array([math.cos(alpha), math.sin(alpha)])
+    v_box = np.array([*(lim.v_max * share), lim.yaw_rate_max])
+    # The target fits its box by construction except when the start velocity needs a wider
+    # cross-track share than the target; then scale it down, keeping its direction.
+    scale = min([1.0, *(v_box[j] / abs(v1_uv[j]) for j in range(2) if abs(v1_uv[j]) > 1e-12)])
+    v1_uv = v1_uv * scale
+    nd = 2 if independent else 3
+    inp = InputParameter(nd)
+    inp.current_position = [*(rot.T @ pos[:2]), pos[2]][:nd]
+    inp.current_velocity = [*v0_uv, vel[2]][:nd]
+    inp.target_position = [*(rot.T @ goal_xy), yaw_target][:nd]
+    inp.target_velocity = [*v1_uv, 0.0][:nd]
+    inp.target_acceleration = [0.0] * nd
+    inp.max_velocity = list(v_box)[:nd]
+
+    def solve(duration_floor: float) -> Trajectory:
+        if duration_floor > 0.0:
+            inp.minimum_duration = duration_floor
+        best = None
+        for beta in (config.acc_split_angles if splits is None else splits):  # shortest split wins
+            share_a = np.array([math.cos(beta), math.sin(beta)])
+            a_box = np.array([*(lim.a_max * share_a), lim.yaw_acc_max])
+            inp.current_acceleration = list(np.clip([*a0_uv, acc[2]], -a_box, a_box))[:nd]
+            inp.max_acceleration = list(a_box)[:nd]
+            inp.max_jerk = [*(lim.j_max * share_a), lim.yaw_jerk_max][:nd]
+            candidate = _solve(inp, nd)
+            if best is None or candidate.duration < best.duration:
+                best = candidate
+        return best
+
+    yaw_traj = _yaw_move(pos[2], vel[2], acc[2], yaw_target, lim) if independent else None
+    traj = solve(max(yaw_traj.duration if yaw_traj is not None else 0.0, min_duration or 0.0))
+    # turning while moving: slow the segment until |planar speed| · |yaw rate| <= turn_speed_product
+    c_max = config.turn_speed_product
+    for _ in range(4 if math.isfinite(c_max) else 0):
+        T = float(traj.duration)
+        ts = np.linspace(0.0, T, 33)
+        prod = 0.0
+        for tt in ts:
+            v = traj.at_time(float(tt))[1]
+            w = v[2] if yaw_traj is None else yaw_traj.at_time(float(min(tt, yaw_traj.duration)))[1][0]
+            prod = max(prod, math.hypot(v[0], v[1]) * abs(w))
+        if prod <= c_max * 1.02:
+            break
+        ratio = prod / c_max
+        if yaw_traj is None:  # both rates scale ~1/T when ruckig stretches the segment
+            traj = solve(T * math.sqrt(ratio) * 1.02)
+        else:  # slow the heading move (rate ~1/T); the position waits for it
+            yaw_traj = _yaw_move_min(pos[2], vel[2], acc[2], yaw_target, lim, yaw_traj.duration * ratio * 1.02)
+            traj = solve(max(yaw_traj.duration, T))
+    return traj, yaw_traj, rot, float(traj.duration), rot @ v1_uv
+
+
+def _search_directions(v_rule: np.ndarray, d_next: np.ndarray, config: PlannerConfig) -> list[np.ndarray]:
+    """Candidate pass velocities: the rule's, scaled by ``pass_speed_fractions`` and turned by
+    ``pass_direction_offsets`` (positive toward the next segment's direction ``d_next``)."""
+    speed = float(np.linalg.norm(v_rule))
+    if speed < 1e-6 or not config.pass_speed_fractions:
+        return [v_rule]
+    base = math.atan2(v_rule[1], v_rule[0])
+    side = 1.0 if (v_rule[0] * d_next[1] - v_rule[1] * d_next[0]) >= 0.0 else -1.0
+    out = []
+    for off in config.pass_direction_offsets or (0.0,):
+        a = base + side * off
+        for f in config.pass_speed_fractions:
+            out.append(f * speed * np.array([math.cos(a), math.sin(a)]))
+    return out
+
+
+#: goals of a chain whose pass velocity is searched (the later ones are replanned at each goal)
+_SEARCH_GOALS = 2
+
+
 def plan_through_goals(
     start_state_w, goals_w, config: PlannerConfig | None = None, t_start: float = 0.0,
-    start_acc_w=None,
+    start_acc_w=None, goal_yaws=None,
 ) -> ChainTrajectory:
     """Plan a jerk-limited reference from ``start_state_w`` through every goal of ``goals_w``.
 
@@ -316,62 +487,62 @@ def plan_through_goals(
     goals_w: (N, 3) goals (x m, y m, yaw rad), world frame, in the order to pass them.
     start_acc_w: optional (3,) start acceleration (ax, ay m/s^2, yaw_acc rad/s^2), default 0;
         it is clipped into the first segment's limits.
+    goal_yaws: optional (N,) continuous target yaws (default :func:`unwrap_goal_yaws` from the start).
     Returns a :class:`ChainTrajectory`; goal i is passed at ``segment_end_times[i]``.
     Raises ValueError for malformed or non-finite inputs, PlannerError if ruckig fails.
+
+    Pass velocities: the lookahead rule's (:func:`pass_through_velocities`) is an upper bound;
+    for each of the first goals, the candidates of ``pass_speed_fractions`` ×
+    ``pass_direction_offsets`` are tried in turn (coordinate search, earlier goals fixed, later
+    goals passed by the rule) and the one giving the shortest chain is kept; the rule's own
+    velocity is a candidate, so the search never plans a slower chain than the rule.
     """
     config = PlannerConfig() if config is None else config
-    lim = config.limits
     state = _check_state(start_state_w)
     goals = _check_goals(goals_w)
     acc = np.zeros(3) if start_acc_w is None else np.asarray(start_acc_w, dtype=float).reshape(3)
     if not np.all(np.isfinite(acc)) or not math.isfinite(t_start):
         raise ValueError("start_acc_w and t_start must be finite")
+    yaws = unwrap_goal_yaws(state[2], goals, state[:2]) if goal_yaws is None else np.asarray(goal_yaws, dtype=float)
+    if yaws.shape != (goals.shape[0],) or not np.all(np.isfinite(yaws)):
+        raise ValueError("goal_yaws must be finite with one entry per goal")
     v_pass = pass_through_velocities(state[:2], state[3:5], goals, config)
+    n = goals.shape[0]
 
-    pos, vel = state[:3].copy(), state[3:].copy()
-    segments: list[_Segment] = []
-    t0 = 0.0
-    for i, goal in enumerate(goals):
-        heading = np.array([math.cos(goal[2]), math.sin(goal[2])])
-        u = _unit(goal[:2] - pos[:2], _unit(vel[:2], heading))
-        rot = np.column_stack([u, [-u[1], u[0]]])  # world <- segment frame
-        v0_uv = rot.T @ vel[:2]
-        v1_uv = rot.T @ v_pass[i]
-        a0_uv = rot.T @ acc[:2]
-        cross = max(abs(v0_uv[1]), abs(v1_uv[1])) / lim.v_max
-        alpha = max(config.cross_angle_min, math.asin(min(cross, 1.0)))
-        share = np.array([math.cos(alpha), math.sin(alpha)])
-        yaw_target = pos[2] + float(_wrap(goal[2] - pos[2]))
+    def build(targets, splits=None):
+        pos, vel, a0 = state[:3].copy(), state[3:].copy(), acc.copy()
+        segs, used, t0 = [], [], 0.0
+        for i, goal in enumerate(goals):
+            traj, yaw_traj, rot, dur, v_used = _segment(pos, vel, a0, goal[:2], yaws[i], targets[i], config, splits)
+            segs.append(_Segment(traj, rot, t0, dur, yaw_traj))
+            used.append(v_used)
+            t0 += dur
+            pos = np.array([goal[0], goal[1], yaws[i]])
+            vel = np.array([*v_used, 0.0])
+            a0 = np.zeros(3)
+        return segs, np.array(used), t0
 
-        v_box = np.array([*(lim.v_max * share), lim.yaw_rate_max])
-        inp = InputParameter(3)
-        inp.current_position = [*(rot.T @ pos[:2]), pos[2]]
-        inp.current_velocity = [*v0_uv, vel[2]]
-        inp.target_position = [*(rot.T @ goal[:2]), yaw_target]
-        # The target fits its box by construction except when the start velocity needs a wider
-        # cross-track share than the target; then scale it down, keeping its direction.
-        scale = min([1.0, *(v_box[j] / abs(v1_uv[j]) for j in range(2) if abs(v1_uv[j]) > 1e-12)])
-        v1_uv = v1_uv * scale
-        inp.target_velocity = [*v1_uv, 0.0]
-        inp.target_acceleration = [0.0, 0.0, 0.0]
-        inp.max_velocity = list(v_box)
-        traj = None
-        for beta in config.acc_split_angles:  # keep the split that gives the shortest segment
-            share_a = np.array([math.cos(beta), math.sin(beta)])
-            a_box = np.array([*(lim.a_max * share_a), lim.yaw_acc_max])
-            inp.current_acceleration = list(np.clip([*a0_uv, acc[2]], -a_box, a_box))
-            inp.max_acceleration = list(a_box)
-            inp.max_jerk = [*(lim.j_max * share_a), lim.yaw_jerk_max]
-            candidate = _solve(inp)
-            if traj is None or candidate.duration < traj.duration:
-                traj = candidate
-        segments.append(_Segment(traj, rot, t0, float(traj.duration)))
-        t0 += float(traj.duration)
-        pos = np.array([goal[0], goal[1], yaw_target])
-        vel = np.array([*(rot @ v1_uv), 0.0])
-        v_pass[i] = vel[:2]
-        acc = np.zeros(3)
+    targets = [v for v in v_pass]
+    if config.lookahead and config.pass_speed_fractions:
+        for i in range(min(n - 1, _SEARCH_GOALS)):
+            if np.linalg.norm(v_pass[i]) < 1e-6:
+                continue
+            d_next = _unit(goals[i + 1, :2] - goals[i, :2], v_pass[i])
+            best = None
+            for cand in _search_directions(v_pass[i], d_next, config):
+                trial = targets[:i] + [cand] + targets[i + 1:]
+                try:
+                    total = build(trial)[2]
+                except PlannerError:
+                    continue
+                if best is None or total < best[0] - 1e-6:
+                    best = (total, cand)
+            if best is not None:
+                targets[i] = best[1]
+    segments, v_used, _ = build(targets)
+    v_pass = v_used
     return ChainTrajectory(segments, t_start, v_pass)
+
 
 
 class LookaheadPlanner:
@@ -382,25 +553,47 @@ class LookaheadPlanner:
     robot is currently heading to (e.g. from the task's GoalTracker). A replan happens when ``k``
     changes or the tracking error exceeds ``replan_error`` (m, planar) or ``replan_yaw_error``
     (rad); it starts from the measured position and velocity, with the reference's acceleration.
+
+    Missed goal: when ``miss_grace`` s have passed after goal k's planned pass time and the task
+    still reports k, the planner replans to goal k alone, reached at rest, and holds there until
+    k changes (the stop switch can fire; ``miss_count`` counts these). Target yaws are unwrapped
+    once per :meth:`reset` (:func:`unwrap_goal_yaws`) and kept by every replan.
     """
+
+    #: plan only to the current goal and hold there until the task reports it reached
+    hold_at_goal = False
 
     def __init__(self, config: PlannerConfig | None = None):
         self.config = PlannerConfig() if config is None else config
         self.goals_w: np.ndarray | None = None
+        self.goal_yaws: np.ndarray | None = None
         self.trajectory: ChainTrajectory | None = None
         self.goal_index = 0
         #: number of replans since :meth:`reset` (the initial plan is not counted).
         self.replan_count = 0
-        #: why the last replan happened: None, "goal_index" or "tracking_error".
+        #: why the last replan happened: None, "goal_index", "tracking_error" or "missed_goal".
         self.last_replan_reason: str | None = None
+        #: goals missed at their pass time since :meth:`reset` (each replanned to a stop)
+        self.miss_count = 0
+        self._recovering = False
+
+    def _plan(self, start, k: int, t: float, start_acc=None) -> ChainTrajectory:
+        stop_here = self.hold_at_goal or self._recovering
+        end = k + 1 if stop_here else self.goals_w.shape[0]
+        return plan_through_goals(start, self.goals_w[k:end], self.config, t_start=t, start_acc_w=start_acc,
+                                  goal_yaws=self.goal_yaws[k:end])
 
     def reset(self, goals_w, state_w, t: float = 0.0) -> None:
         """Plan from ``state_w`` (6,) through all ``goals_w`` (N, 3) starting at time ``t`` s."""
         self.goals_w = _check_goals(goals_w).copy()
+        state = _check_state(state_w)
+        self.goal_yaws = unwrap_goal_yaws(state[2], self.goals_w, state[:2])
         self.goal_index = 0
         self.replan_count = 0
+        self.miss_count = 0
+        self._recovering = False
         self.last_replan_reason = None
-        self.trajectory = plan_through_goals(state_w, self.goals_w, self.config, t_start=t)
+        self.trajectory = self._plan(state, 0, t)
 
     def _require_plan(self) -> ChainTrajectory:
         if self.trajectory is None:
@@ -416,9 +609,9 @@ class LookaheadPlanner:
         return (math.hypot(dx, dy), abs(float(_wrap(state[2] - ref.pos[2]))))
 
     def update(self, t: float, state_w, goal_index: int, ref_now: Reference | None = None) -> bool:
-        """Replan if the goal index changed or the tracking error grew past the bounds; returns
-        whether it replanned. ``ref_now``: the current plan's reference at ``t`` if the caller has
-        it (saves sampling it again)."""
+        """Replan if the goal index changed, the current goal was missed or the tracking error grew
+        past the bounds; returns whether it replanned. ``ref_now``: the current plan's reference at
+        ``t`` if the caller has it (saves sampling it again)."""
         traj = self._require_plan()
         state = _check_state(state_w)
         if not math.isfinite(t):
@@ -429,6 +622,12 @@ class LookaheadPlanner:
             raise ValueError(f"goal_index must be in [0, {n}], got {goal_index}")
         if k != self.goal_index:
             reason = "goal_index"
+            self._recovering = False
+        elif (not self._recovering and not self.hold_at_goal and k < n
+              and t > traj.segment_end_times[0] + self.config.miss_grace):
+            reason = "missed_goal"
+            self._recovering = True
+            self.miss_count += 1
         else:
             e_xy, e_yaw = self.tracking_error(t, state, ref_now)
             big = e_xy > self.config.replan_error or e_yaw > self.config.replan_yaw_error
@@ -436,10 +635,10 @@ class LookaheadPlanner:
         self.goal_index = k
         if reason is None or k >= n:  # all goals reached: keep the plan, which ends at rest
             return False
-        ref = traj.at_time(t)
+        ref = traj.at_time(t) if ref_now is None else ref_now
         start = state.copy()
         start[2] = ref.pos[2] + float(_wrap(state[2] - ref.pos[2]))  # keep yaw continuous
-        self.trajectory = plan_through_goals(start, self.goals_w[k:], self.config, t_start=t, start_acc_w=ref.acc)
+        self.trajectory = self._plan(start, k, t, ref.acc)
         self.replan_count += 1
         self.last_replan_reason = reason
         return True
@@ -461,7 +660,10 @@ class LookaheadPlanner:
 
 
 class StopAndGoPlanner(LookaheadPlanner):
-    """:class:`LookaheadPlanner` that reaches every goal at rest (``lookahead=False``)."""
+    """:class:`LookaheadPlanner` that reaches every goal at rest (``lookahead=False``) and holds it
+    until the task reports it reached (its plan ends at the current goal)."""
+
+    hold_at_goal = True
 
     def __init__(self, config: PlannerConfig | None = None):
         config = PlannerConfig() if config is None else config

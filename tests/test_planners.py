@@ -68,7 +68,8 @@ def test_limits_hold_on_dense_samples(name, lookahead):
     assert np.abs(ref.acc[:, 2]).max() <= lim.yaw_acc_max * bound
     assert np.abs(jerk[:, 2]).max() <= lim.yaw_jerk_max * bound
     # continuity: no jumps in position/velocity between samples
-    assert np.abs(np.diff(ref.pos, axis=0)).max() <= lim.v_max * DT * bound + 1e-9
+    assert np.abs(np.diff(ref.pos[:, :2], axis=0)).max() <= lim.v_max * DT * bound + 1e-9
+    assert np.abs(np.diff(ref.pos[:, 2])).max() <= lim.yaw_rate_max * DT * bound + 1e-9
 
 
 def test_custom_limits_hold():
@@ -107,12 +108,15 @@ def pass_speeds(name, config=None):
     return np.array([np.linalg.norm(traj.at_time(t).vel[:2]) for t in traj.segment_end_times]), traj
 
 
+RULE = PlannerConfig(pass_speed_fractions=())  # the lookahead rule alone, no search
+
+
 def test_lookahead_rule_pass_through_speed():
-    straight, _ = pass_speeds("straight")
-    sharp, traj = pass_speeds("150zigzag")
-    right, _ = pass_speeds("90ccw")
+    straight, _ = pass_speeds("straight", RULE)
+    sharp, traj = pass_speeds("150zigzag", RULE)
+    right, _ = pass_speeds("90ccw", RULE)
     assert straight[0] > right[0] > sharp[0] > 0.1
-    cfg = PlannerConfig()
+    cfg = RULE
     assert straight[0] == pytest.approx(2.5 * math.cos(cfg.cross_angle_min), rel=1e-6)
     for speeds in (straight, sharp, right):
         assert speeds[-1] < 1e-6  # last goal at rest

@@ -68,17 +68,31 @@ class MPCControllerConfig:
     #: fell on 4 of 5 of those, the earlier 2.0 / 2.5 / 2.5 / 8 on 1 of 3; v 1.8 on none of 4, but
     #: 1.8 fell on 1 of 32 150zigzag episodes (μ 0.63, sideways trot after the 150° corner) and
     #: 1.6 on none of 4 × 32 (docs/benchmarks.md).
-    v_max: float = 1.6  #: planner planar speed limit [m/s]
-    a_max: float = 2.5  #: planner planar acceleration limit [m/s²]
-    yaw_rate_max: float = 3.0  #: planner yaw rate limit [rad/s]
-    yaw_acc_max: float = 8.0  #: planner yaw acceleration limit [rad/s²]
+    #: issue #11: v 2.0 / a 3.0 with yaw 1.5 / 4 and the speed × yaw-rate bound below (the earlier
+    #: falls at 2.2 came from turning fast while moving fast; docs/benchmarks.md)
+    v_max: float = 2.0  #: planner planar speed limit [m/s]
+    a_max: float = 3.0  #: planner planar acceleration limit [m/s²]
+    yaw_rate_max: float = 1.5  #: planner yaw rate limit [rad/s]
+    yaw_acc_max: float = 4.0  #: planner yaw acceleration limit [rad/s²]
     #: planner corner speed ``v_max cos(turn/2)^corner_exponent`` at a goal (PlannerConfig)
     corner_exponent: float = 1.0
+    #: planner yaw timing (PlannerConfig.yaw_timing): "synchronized" (yaw spread over the segment)
+    #: or "independent" (turn as fast as the yaw limits allow; fell at speed, docs/benchmarks.md)
+    yaw_timing: str = "synchronized"
+    #: search the pass velocities below the corner rule (PlannerConfig.pass_speed_fractions)
+    pass_search: bool = True
+    #: replan a missed goal to a stop this long after its planned pass time [s] (PlannerConfig.miss_grace)
+    miss_grace: float = 0.15
+    #: planner bound on planar speed × |yaw rate| [m·rad/s²] (PlannerConfig.turn_speed_product):
+    #: on constant-twist arcs the trot held v·ω of only ~1.1–1.6 (docs/benchmarks.md)
+    turn_speed_product: float = 1.5
     max_pos_error: float = 0.25  #: reference position clipped to this distance from the robot [m]
     #: the yaw reference is the planner's yaw this many seconds ahead [s]. The planner
     #: time-synchronizes yaw with the position, so after a sharp corner the heading lags the path
     #: and the robot would trot sideways at > 1 m/s; leading the yaw turns it into the new segment.
     yaw_preview: float = 0.3
+    #: the previewed yaw stops at the current goal's heading until that goal's pass time
+    preview_stops_at_goal: bool = True
     stand_when_idle: bool = True  #: stand (no stepping) when the reference is at rest
     always_trot: bool = False  #: never stand (tests)
     #: MPC inertia = trunk inertia + this fraction of (composite − trunk). With the feet on the
@@ -125,8 +139,11 @@ def make_planner(cfg: MPCControllerConfig, stop_and_go: bool = False) -> Lookahe
 
     limits = PlannerLimits(v_max=cfg.v_max, a_max=cfg.a_max, j_max=6 * cfg.a_max, yaw_rate_max=cfg.yaw_rate_max,
                            yaw_acc_max=cfg.yaw_acc_max, yaw_jerk_max=6 * cfg.yaw_acc_max)
+    extra = {} if cfg.pass_search else {"pass_speed_fractions": ()}
     pc = PlannerConfig(limits=limits, dt=cfg.mpc.dt, horizon_steps=cfg.mpc.horizon,
-                       corner_exponent=cfg.corner_exponent)
+                       corner_exponent=cfg.corner_exponent, yaw_timing=cfg.yaw_timing, miss_grace=cfg.miss_grace,
+                       turn_speed_product=cfg.turn_speed_product,
+                       **extra)
     return StopAndGoPlanner(pc) if stop_and_go else LookaheadPlanner(pc)
 
 
@@ -290,7 +307,18 @@ class MPCController(Controller):
                         if replanned:
                             ref = planner.sample_horizon(t, dt, steps)
                     pos, vel = np.array(ref.pos[:N + 1], dtype=float), np.array(ref.vel[:N + 1], dtype=float)
-                    if cfg.yaw_preview > 0:  # heading leads the planner's yaw (see config)
+                    traj = getattr(planner, "trajectory", None)
+                    if cfg.yaw_preview > 0 and cfg.preview_stops_at_goal and traj is not None:
+                        # heading leads the planner's yaw, but not past the current goal's heading
+                        # before its pass time (the direct switch wants that heading at the goal)
+                        tau = t + dt * np.arange(N + 1)
+                        t_goal = float(traj.segment_end_times[0])
+                        ty = tau + cfg.yaw_preview
+                        ty = np.where(tau <= t_goal, np.minimum(ty, t_goal), ty)
+                        ahead = traj.sample(ty)
+                        pos[:, 2] = ahead.pos[:, 2]
+                        vel[:, 2] = ahead.vel[:, 2]
+                    elif cfg.yaw_preview > 0:  # heading leads the planner's yaw (see config)
                         if m_int is not None:
                             ahead_pos, ahead_vel = ref.pos[m_int:m_int + N + 1], ref.vel[m_int:m_int + N + 1]
                         else:
