@@ -113,6 +113,9 @@ class PlannerConfig:
     lookahead: bool = True
     corner_speed_rule: Union[str, CornerRule] = "cos_half"
     corner_exponent: float = 1.0
+    #: the "cos_half" rule's speed scale is min(v_max, corner_speed_max) [m/s]: straights may be
+    #: faster than what a corner is entered with
+    corner_speed_max: float = math.inf
     brake_margin: float = 0.5
     cross_angle_min: float = math.radians(10.0)
     acc_split_angles: tuple[float, ...] = tuple(math.radians(d) for d in (15.0, 30.0, 45.0, 60.0))
@@ -167,7 +170,7 @@ class PlannerConfig:
         if callable(self.corner_speed_rule):
             v = float(self.corner_speed_rule(turn, self.limits))
         else:
-            v = self.limits.v_max * max(0.0, math.cos(turn / 2.0)) ** self.corner_exponent
+            v = min(self.limits.v_max, self.corner_speed_max) * max(0.0, math.cos(turn / 2.0)) ** self.corner_exponent
         return min(max(v, 0.0), self.limits.v_max)
 
 
@@ -552,7 +555,10 @@ class LookaheadPlanner:
     ``sample(t)`` / ``sample_horizon(t)`` for the controller. ``k`` is the index of the goal the
     robot is currently heading to (e.g. from the task's GoalTracker). A replan happens when ``k``
     changes or the tracking error exceeds ``replan_error`` (m, planar) or ``replan_yaw_error``
-    (rad); it starts from the measured position and velocity, with the reference's acceleration.
+    (rad). With the error past those bounds it starts from the measured position and velocity,
+    otherwise from the reference's state (the reference stays continuous and the trot's sway in
+    the measured velocity and yaw rate does not enter the plan); always with the reference's
+    acceleration.
 
     Missed goal: when ``miss_grace`` s have passed after goal k's planned pass time and the task
     still reports k, the planner replans to goal k alone, reached at rest, and holds there until
@@ -629,15 +635,20 @@ class LookaheadPlanner:
             self._recovering = True
             self.miss_count += 1
         else:
-            e_xy, e_yaw = self.tracking_error(t, state, ref_now)
-            big = e_xy > self.config.replan_error or e_yaw > self.config.replan_yaw_error
-            reason = "tracking_error" if big else None
+            reason = None
+        e_xy, e_yaw = self.tracking_error(t, state, ref_now)
+        big = e_xy > self.config.replan_error or e_yaw > self.config.replan_yaw_error
+        if reason is None and big:
+            reason = "tracking_error"
         self.goal_index = k
         if reason is None or k >= n:  # all goals reached: keep the plan, which ends at rest
             return False
         ref = traj.at_time(t) if ref_now is None else ref_now
-        start = state.copy()
-        start[2] = ref.pos[2] + float(_wrap(state[2] - ref.pos[2]))  # keep yaw continuous
+        if big:  # from the measured state, yaw continuous with the reference
+            start = state.copy()
+            start[2] = ref.pos[2] + float(_wrap(state[2] - ref.pos[2]))
+        else:  # the robot tracks: continue from the reference (no jump, no measured trot sway)
+            start = np.concatenate([ref.pos, ref.vel])
         self.trajectory = self._plan(start, k, t, ref.acc)
         self.replan_count += 1
         self.last_replan_reason = reason

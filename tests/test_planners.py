@@ -253,3 +253,116 @@ def test_custom_corner_rule():
     cfg = PlannerConfig(corner_speed_rule=lambda turn, lim: 0.5)
     speeds, _ = pass_speeds("90ccw", cfg)
     assert speeds[0] == pytest.approx(0.5, rel=1e-6)
+
+
+# ---------------------------------------------------------------- issue #11: missed goals, holds,
+# unwrapping, the pass-velocity search, the speed × yaw-rate bound
+
+def test_missed_goal_is_replanned_to_a_stop_and_held():
+    goals = TRACKS["90ccw"]
+    cfg = PlannerConfig(miss_grace=0.2)
+    planner = LookaheadPlanner(cfg)
+    planner.reset(goals, START)
+    t_pass = planner.trajectory.segment_end_times[0]
+    # the task has not reported goal 0 by its pass time + grace: replan to goal 0 alone, at rest
+    t = t_pass + 0.25
+    assert planner.update(t, follow(planner, t), 0)
+    assert planner.last_replan_reason == "missed_goal" and planner.miss_count == 1
+    traj = planner.trajectory
+    assert traj.num_segments == 1
+    late = traj.at_time(traj.t_end + 3.0)
+    np.testing.assert_allclose(late.pos[:2], goals[0, :2], atol=1e-6)
+    assert np.abs(late.vel).max() == 0.0
+    # it holds there (no second miss) until the task reports the goal reached
+    assert not planner.update(traj.t_end + 3.0, follow(planner, traj.t_end + 3.0), 0)
+    t2 = traj.t_end + 3.0
+    assert planner.update(t2, follow(planner, t2), 1) and planner.last_replan_reason == "goal_index"
+    assert planner.trajectory.num_segments == 2  # through the remaining goals again
+
+
+def test_stop_and_go_holds_the_current_goal_until_reached():
+    goals = TRACKS["150zigzag"]
+    planner = StopAndGoPlanner()
+    planner.reset(goals, START)
+    assert planner.trajectory.num_segments == 1
+    far = planner.sample(planner.trajectory.t_end + 10.0)
+    np.testing.assert_allclose(far.pos, [*goals[0, :2], goals[0, 2]], atol=1e-6)
+    t = planner.trajectory.t_end + 10.0
+    assert not planner.update(t, follow(planner, t), 0)  # no "missed goal" for stop-and-go
+    assert planner.update(t, follow(planner, t), 1)
+    end = planner.trajectory.at_time(planner.trajectory.t_end)
+    np.testing.assert_allclose(end.pos[:2], goals[1, :2], atol=1e-6)
+
+
+def test_half_turns_go_toward_the_goal_side_and_replans_keep_the_direction():
+    # U-turn: 180° heading change with a lateral step to the left -> turn counter-clockwise
+    goals = np.array([[1.0, 0.0, 0.0], [1.0, 0.6, math.pi]])
+    planner = LookaheadPlanner()
+    planner.reset(goals, START)
+    assert planner.goal_yaws[1] == pytest.approx(math.pi)
+    mirrored = LookaheadPlanner()
+    mirrored.reset(goals * [1, -1, 1], START)
+    assert mirrored.goal_yaws[1] == pytest.approx(-math.pi)
+    # halfway through the turn, a measured yaw just past the other side (noise) must not flip it
+    planner.update(planner.trajectory.segment_end_times[0], follow(planner, planner.trajectory.segment_end_times[0]), 1)
+    t = planner.trajectory.t_start + 0.5 * planner.trajectory.duration
+    state = follow(planner, t)
+    state[2] = wrap(state[2]) + 0.8  # large yaw error: a tracking-error replan
+    planner.update(t, state, 1)
+    assert planner.last_replan_reason == "tracking_error"
+    end = planner.trajectory.at_time(planner.trajectory.t_end).pos[2]
+    assert abs(wrap(end - math.pi)) < 1e-6 and abs(end - state[2]) < math.pi + 0.8
+
+
+@pytest.mark.parametrize("name", ["90ccw", "150zigzag", "straight"])
+def test_pass_search_is_never_slower_than_the_rule(name):
+    rule = plan_through_goals(START, TRACKS[name], RULE)
+    searched = plan_through_goals(START, TRACKS[name], PlannerConfig())
+    assert searched.duration <= rule.duration + 1e-9
+    _, ref = dense(searched)  # and it keeps the limits
+    assert np.linalg.norm(ref.vel[:, :2], axis=1).max() <= PlannerLimits().v_max * (1 + TOL)
+    for t, g in zip(searched.segment_end_times, TRACKS[name]):
+        assert np.linalg.norm(searched.at_time(t).pos[:2] - g[:2]) < 1e-6
+
+
+def test_speed_times_yaw_rate_bound_on_random_tracks():
+    from smoothturn.tracks import random_track
+
+    c = 1.2
+    cfg = PlannerConfig(turn_speed_product=c, limits=PlannerLimits(v_max=2.0, a_max=3.0, j_max=18.0,
+                                                                   yaw_rate_max=1.5, yaw_acc_max=4.0,
+                                                                   yaw_jerk_max=24.0))
+    free = replace_cfg(cfg, turn_speed_product=math.inf)
+    exceeded = 0
+    for seed in range(6):
+        goals = random_track(6, seed).goals_w
+        for config in (cfg, free):
+            traj = plan_through_goals(START, goals, config)
+            times = traj.t_start + np.arange(0.0, traj.duration, 0.005)
+            ref = traj.sample(times)
+            prod = np.linalg.norm(ref.vel[:, :2], axis=1) * np.abs(ref.vel[:, 2])
+            if config is cfg:
+                assert prod.max() <= c * 1.03
+            else:
+                exceeded += prod.max() > c * 1.03
+            for t, g in zip(traj.segment_end_times, goals):  # goals still passed, with their yaw
+                ref_t = traj.at_time(t)
+                assert np.linalg.norm(ref_t.pos[:2] - g[:2]) < 1e-6
+                assert abs(wrap(ref_t.pos[2] - g[2])) < 1e-6
+    assert exceeded >= 3  # the bound is active on these tracks, not vacuous
+
+
+def replace_cfg(cfg, **kw):
+    from dataclasses import replace
+
+    return replace(cfg, **kw)
+
+
+def test_independent_yaw_timing_arrives_early_and_holds():
+    cfg = PlannerConfig(yaw_timing="independent")
+    traj = plan_through_goals(START, TRACKS["90ccw"], cfg)
+    t0, t1 = traj.segment_end_times[0], traj.segment_end_times[1]
+    mid = traj.at_time(t0 + 0.75 * (t1 - t0))  # heading already at goal 1's yaw before the goal
+    assert mid.pos[2] == pytest.approx(math.pi / 2, abs=1e-6) and mid.vel[2] == 0.0
+    sync = plan_through_goals(START, TRACKS["90ccw"], PlannerConfig(yaw_timing="synchronized"))
+    assert abs(sync.at_time(0.5 * (sync.segment_end_times[0] + sync.segment_end_times[1])).pos[2] - math.pi / 2) > 0.1

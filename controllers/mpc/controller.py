@@ -68,14 +68,18 @@ class MPCControllerConfig:
     #: fell on 4 of 5 of those, the earlier 2.0 / 2.5 / 2.5 / 8 on 1 of 3; v 1.8 on none of 4, but
     #: 1.8 fell on 1 of 32 150zigzag episodes (μ 0.63, sideways trot after the 150° corner) and
     #: 1.6 on none of 4 × 32 (docs/benchmarks.md).
-    #: issue #11: v 2.0 / a 3.0 with yaw 1.5 / 4 and the speed × yaw-rate bound below (the earlier
-    #: falls at 2.2 came from turning fast while moving fast; docs/benchmarks.md)
-    v_max: float = 2.0  #: planner planar speed limit [m/s]
-    a_max: float = 3.0  #: planner planar acceleration limit [m/s²]
+    #: issue #11: v 1.8 / a 2.5 with corners as at v 1.6 (corner_v_max), yaw 1.5 / 4 and the
+    #: speed × yaw-rate bound below; v 2.0 / a 3.0 fell on ~3 % of the paper-track episodes, all on
+    #: floors of μ 0.60–0.66 (docs/benchmarks.md)
+    v_max: float = 1.8  #: planner planar speed limit [m/s]
+    a_max: float = 2.5  #: planner planar acceleration limit [m/s²]
     yaw_rate_max: float = 1.5  #: planner yaw rate limit [rad/s]
     yaw_acc_max: float = 4.0  #: planner yaw acceleration limit [rad/s²]
     #: planner corner speed ``v_max cos(turn/2)^corner_exponent`` at a goal (PlannerConfig)
     corner_exponent: float = 1.0
+    #: corner speeds scale with min(v_max, corner_v_max): v 1.8 on straights, corners as with the
+    #: earlier v 1.6 (at 1.8 the 60° corners fell on floors of μ ≈ 0.6, docs/benchmarks.md)
+    corner_v_max: float = 1.6
     #: planner yaw timing (PlannerConfig.yaw_timing): "synchronized" (yaw spread over the segment)
     #: or "independent" (turn as fast as the yaw limits allow; fell at speed, docs/benchmarks.md)
     yaw_timing: str = "synchronized"
@@ -142,7 +146,7 @@ def make_planner(cfg: MPCControllerConfig, stop_and_go: bool = False) -> Lookahe
     extra = {} if cfg.pass_search else {"pass_speed_fractions": ()}
     pc = PlannerConfig(limits=limits, dt=cfg.mpc.dt, horizon_steps=cfg.mpc.horizon,
                        corner_exponent=cfg.corner_exponent, yaw_timing=cfg.yaw_timing, miss_grace=cfg.miss_grace,
-                       turn_speed_product=cfg.turn_speed_product,
+                       turn_speed_product=cfg.turn_speed_product, corner_speed_max=cfg.corner_v_max,
                        **extra)
     return StopAndGoPlanner(pc) if stop_and_go else LookaheadPlanner(pc)
 
