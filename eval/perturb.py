@@ -263,8 +263,8 @@ class EpisodePerturbation:
                 k += 1
             self._next[j] = k
 
-    def episode_info(self, j: int) -> dict:
-        """Extra fields for env ``j``'s episode record."""
-        if self.p.axis == "push":
-            return {"pushes": len(self.pushes_done[j])}
+    def episode_info(self, j: int, end_time: float) -> dict:
+        """Extra fields for env ``j``'s episode record (its episode ended at sim time ``end_time``)."""
+        if self.p.axis == "push":  # the pushes before the end (finished envs are still stepped, and pushed)
+            return {"pushes": sum(t < end_time - 1e-9 for t, _, _ in self.pushes_done[j])}
         return {}

@@ -290,7 +290,7 @@ class EpisodeBatch:
                             "friction": round(float(ini["friction"][j]), 9),
                             "added_mass": round(float(ini["added_mass"][j]), 9)},
                 **self.effort.record(j, float(self.path_length[j])),
-                **({"perturb": {**self.perturbation.to_json(), **self.layer.episode_info(j)}}
+                **({"perturb": {**self.perturbation.to_json(), **self.layer.episode_info(j, t)}}
                    if self.layer is not None else {}),
                 **({"traceback": self.detail[j][-4000:]} if self.detail[j] else {}),
             })
