@@ -139,6 +139,10 @@ class PlannerConfig:
     #: bound on planar speed × |yaw rate| [m·rad/s²] along every segment (inf: none): a segment
     #: whose reference turns the heading fast while moving fast is stretched in time
     turn_speed_product: float = math.inf
+    #: the last goal is passed moving along its heading, with rest this far beyond it [m] (0: at
+    #: rest at the last goal). A task ends when the last goal is reached; a robot that misses it
+    #: comes back and stops there (``miss_grace``).
+    run_out: float = 0.0
 
     def __post_init__(self):
         if not (callable(self.corner_speed_rule) or self.corner_speed_rule == "cos_half"):
@@ -585,9 +589,17 @@ class LookaheadPlanner:
 
     def _plan(self, start, k: int, t: float, start_acc=None) -> ChainTrajectory:
         stop_here = self.hold_at_goal or self._recovering
-        end = k + 1 if stop_here else self.goals_w.shape[0]
-        return plan_through_goals(start, self.goals_w[k:end], self.config, t_start=t, start_acc_w=start_acc,
-                                  goal_yaws=self.goal_yaws[k:end])
+        n = self.goals_w.shape[0]
+        end = k + 1 if stop_here else n
+        goals, yaws = self.goals_w[k:end], self.goal_yaws[k:end]
+        d = self.config.run_out
+        if not stop_here and end == n and d > 0.0 and self.config.lookahead:
+            # pass the last goal moving, along its heading, and come to rest d metres beyond it
+            last = goals[-1]
+            beyond = [last[0] + d * math.cos(last[2]), last[1] + d * math.sin(last[2]), last[2]]
+            goals = np.vstack([goals, beyond])
+            yaws = np.append(yaws, yaws[-1])
+        return plan_through_goals(start, goals, self.config, t_start=t, start_acc_w=start_acc, goal_yaws=yaws)
 
     def reset(self, goals_w, state_w, t: float = 0.0) -> None:
         """Plan from ``state_w`` (6,) through all ``goals_w`` (N, 3) starting at time ``t`` s."""

@@ -307,3 +307,35 @@ def test_registered():
     assert c.name == "mpc" and c.batched and c.default_episodes >= 64
     c = make("mpc-stop")
     assert c.name == "mpc-stop" and c.control_dt == 0.005 and c.batched
+
+
+def _episodes(ctrl, track, thresholds, n=2):
+    from smoothturn.eval.runner import EpisodeBatch
+
+    batch = EpisodeBatch(ctrl, track, thresholds, range(n), 0, track.effective_time_limit())
+    while batch.step():
+        pass
+    return batch.records()
+
+
+def test_stop_and_go_stands_still_so_the_stop_switch_fires():
+    """Issue #11: with the direct switch off (ε = 0), only |v| < 0.1 m/s, |ω| < 0.1 rad/s within
+    (0.5 m, 60°) reaches a goal: mpc-stop must hold the goal, stand and settle, twice."""
+    from smoothturn.task import Thresholds
+    from smoothturn.tracks import Track
+
+    track = Track("two-stops", np.array([[1.0, 0.0, 0.0], [1.0, 0.8, np.pi / 2]]), time_limit=8.0)
+    recs = _episodes(MPCController(stop_and_go=True), track, Thresholds(0.0, 0.0, 0.5, np.pi / 3))
+    assert [r["outcome"] for r in recs] == ["success", "success"]
+    assert all(r["events"]["qp_failures"] == 0 for r in recs)
+
+
+def test_u_turn_with_a_lateral_step_and_short_legs():
+    """Issue #11: a 180° heading change with a 0.6 m lateral step (fell in 8 of 8 episodes before),
+    then a 0.5 m leg turning back by 150°: no fall, all goals reached."""
+    from smoothturn.task import Thresholds
+    from smoothturn.tracks import Track
+
+    goals = np.array([[1.5, 0.0, 0.0], [1.5, 0.6, np.pi], [1.0, 0.6, np.radians(30.0)]])
+    recs = _episodes(MPCController(), Track("u-turn", goals, time_limit=12.0), Thresholds(0.2, np.pi / 6, 0.5, np.pi / 3))
+    assert [r["outcome"] for r in recs] == ["success", "success"]

@@ -90,6 +90,9 @@ class MPCControllerConfig:
     #: planner bound on planar speed × |yaw rate| [m·rad/s²] (PlannerConfig.turn_speed_product):
     #: on constant-twist arcs the trot held v·ω of only ~1.1–1.6 (docs/benchmarks.md)
     turn_speed_product: float = 1.5
+    #: pass the last goal moving, at rest this far beyond it [m] (PlannerConfig.run_out; mpc only).
+    #: 0.4 m gained nothing on the zigzags and fell once in 8 90ccw episodes at (0.1 m, 5°)
+    run_out: float = 0.0
     max_pos_error: float = 0.25  #: reference position clipped to this distance from the robot [m]
     #: the yaw reference is the planner's yaw this many seconds ahead [s]. The planner
     #: time-synchronizes yaw with the position, so after a sharp corner the heading lags the path
@@ -147,6 +150,7 @@ def make_planner(cfg: MPCControllerConfig, stop_and_go: bool = False) -> Lookahe
     pc = PlannerConfig(limits=limits, dt=cfg.mpc.dt, horizon_steps=cfg.mpc.horizon,
                        corner_exponent=cfg.corner_exponent, yaw_timing=cfg.yaw_timing, miss_grace=cfg.miss_grace,
                        turn_speed_product=cfg.turn_speed_product, corner_speed_max=cfg.corner_v_max,
+                       run_out=0.0 if stop_and_go else cfg.run_out,
                        **extra)
     return StopAndGoPlanner(pc) if stop_and_go else LookaheadPlanner(pc)
 
@@ -258,6 +262,10 @@ class MPCController(Controller):
         c["qp_failures"] = int(self.mpc.fail_count[e])
         c["qp_fallback_shift"] = int(self.mpc.fallback_shift_count[e])
         c["qp_fallback_static"] = int(self.mpc.fallback_static_count[e])
+        planner = self.planners[e] if e < len(self.planners) else None
+        if planner is not None and self._shared_planner is None:
+            c["replans"] = int(getattr(planner, "replan_count", 0))
+            c["missed_goals"] = int(getattr(planner, "miss_count", 0))
         return c
 
     @staticmethod
