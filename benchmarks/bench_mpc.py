@@ -4,6 +4,15 @@
     python benchmarks/bench_mpc.py                # speed, turn, timings (~1 min)
     python benchmarks/bench_mpc.py --tracks 32    # + SR on the four paper tracks
     python benchmarks/bench_mpc.py --straight 4   # + a 20 m straight track through the eval
+    python benchmarks/bench_mpc.py --variant '{"v_max": 2.0}' --eval-track 60cw --eval-episodes 8
+                                                  # a config variant through the eval (issue #11)
+
+``--variant JSON``: ``MPCControllerConfig`` fields to override (``"mpc"``/``"gait"``: dicts of
+``MPCConfig``/``GaitConfig`` fields), evaluated in this process with ``evaluate`` (one core) on
+``--eval-track`` (repeatable; default the paper tracks) at ``--eval-threshold`` (default
+0.2,30,0.5,60), ``--eval-episodes`` per cell (seed 0, each track's default time limit);
+``--stop`` for the stop-and-go planner. Prints SR / FR / mean time per cell and over all cells
+(the variant tables of docs/benchmarks.md).
 
 ``--batch``: the batched ``mpc`` at B = 1, 16, 64, 256 envs (one ``EpisodeBatch`` of 60cw episodes,
 ``--batch-seconds`` simulated seconds, one core: one physics thread, one QP thread, as in the
@@ -119,6 +128,33 @@ def bench_batch(seconds: float, sizes=(1, 16, 64, 256)) -> dict:
     return out
 
 
+def bench_variant(overrides: dict, tracks, threshold: str, episodes: int, stop: bool) -> dict:
+    """SR, FR, mean time per cell of an ``MPCControllerConfig`` variant (see the module docstring)."""
+    from dataclasses import replace
+
+    from smoothturn.controllers.mpc import GaitConfig, MPCConfig, MPCController, MPCControllerConfig
+    from smoothturn.eval.runner import evaluate
+
+    ov = dict(overrides)
+    mpc_ov, gait_ov = ov.pop("mpc", {}), ov.pop("gait", {})
+    cfg = MPCControllerConfig(**ov, mpc=replace(MPCConfig(), **mpc_ov), gait=replace(GaitConfig(), **gait_ov))
+    t0 = time.time()
+    res = evaluate([MPCController(cfg, stop_and_go=stop)], tracks=list(tracks), thresholds=[threshold],
+                   episodes=episodes, jobs=1, progress=False, plots=False)
+    rows, n, ok, fell = [], 0, 0.0, 0.0
+    for r in res.runs:
+        rows.append({"track": r["track"], "sr": 100 * r["success_rate"], "fr": 100 * r["fall_rate"],
+                     "time": r["time_mean"]})
+        t = r["time_mean"]
+        print(f"{r['track']:12s} SR {100 * r['success_rate']:5.1f} %  FR {100 * r['fall_rate']:5.1f} %  "
+              f"time {'—' if t is None else f'{t:.2f} s'}")
+        n += r["episodes"]
+        ok += r["success_rate"] * r["episodes"]
+        fell += r["fall_rate"] * r["episodes"]
+    print(f"all {n} episodes: SR {100 * ok / n:.1f} %  FR {100 * fell / n:.1f} %  ({time.time() - t0:.0f} s wall)")
+    return {"variant": overrides, "cells": rows, "sr": 100 * ok / n, "fr": 100 * fell / n}
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--batch", action="store_true", help="cost per env-second vs batch size (and nothing else)")
@@ -128,8 +164,22 @@ def main(argv=None) -> int:
     ap.add_argument("--tracks", type=int, default=0, help="episodes per paper track (0: skip)")
     ap.add_argument("--straight", type=int, default=0, help="episodes on a 20 m straight track (0: skip)")
     ap.add_argument("--json", action="store_true", help="print one JSON line at the end")
+    ap.add_argument("--variant", default=None, metavar="JSON", help="MPCControllerConfig overrides to evaluate "
+                    "(and nothing else); see the module docstring")
+    ap.add_argument("--eval-track", action="append", default=[], help="track for --variant (repeatable)")
+    ap.add_argument("--eval-threshold", default="0.2,30,0.5,60", help="thresholds for --variant")
+    ap.add_argument("--eval-episodes", type=int, default=8, help="episodes per cell for --variant")
+    ap.add_argument("--stop", action="store_true", help="--variant with the stop-and-go planner (mpc-stop)")
     args = ap.parse_args(argv)
     out = {}
+    if args.variant is not None:
+        from smoothturn.tracks import PAPER_TRACKS
+
+        out["variant"] = bench_variant(json.loads(args.variant), args.eval_track or PAPER_TRACKS,
+                                       args.eval_threshold, args.eval_episodes, args.stop)
+        if args.json:
+            print(json.dumps(out))
+        return 0
     if args.batch:
         out["batch"] = bench_batch(args.batch_seconds)
         if args.json:

@@ -16,14 +16,20 @@ Limits (planar speed, acceleration, jerk)
     angle ≥ ``PlannerConfig.cross_angle_min`` whose box contains the segment's boundary
     velocities, so straight segments keep almost all of the along-track speed and only segments
     entered or left with a cross-track velocity give some of it up. The acceleration/jerk split
-    is picked per segment from ``acc_split_angles`` as the one giving the shortest segment. Yaw is a third, independent
-    DoF with its own limits; all three are time-synchronized by ruckig.
+    is picked per segment from ``acc_split_angles`` as the one giving the shortest segment. Yaw is
+    a third DoF with its own limits: time-synchronized with the position by ruckig
+    (``yaw_timing="synchronized"``, the default: the heading turns over the whole segment), or its
+    own time-optimal move (``"independent"``: the heading arrives early and holds; the segment
+    lasts at least as long as the yaw move).
 
 Lookahead rule (pass-through velocity at goal i, for every goal but the last)
     direction: the bisector of the incoming and outgoing segment directions;
-    speed: ``min(v_max cos α_min, v_corner(turn_i), v_brake_i, v_reach_i)`` where ``turn_i`` is the angle
-    between the two segments, ``v_corner = v_max · cos(turn/2)^p`` (``corner_exponent`` p; a
-    callable may replace it), ``v_brake_i = sqrt(v_{i+1}^2 + 2 η a_max L_{i+1})`` (a backward pass
+    speed: ``min(v_max cos α_min, v_corner(turn_i), v_turn_i, v_brake_i, v_reach_i)`` where
+    ``turn_i`` is the angle between the two segments, ``v_corner = min(v_max, corner_speed_max) ·
+    cos(turn/2)^p`` (``corner_exponent`` p; a callable may replace it), ``v_turn_i =
+    sqrt(C L_{i+1} / |Δψ_{i+1}|)`` with C = ``turn_speed_product`` and Δψ_{i+1} the heading change
+    of the next segment (its mean speed L/T times its mean yaw rate Δψ/T stays ≤ C),
+    ``v_brake_i = sqrt(v_{i+1}^2 + 2 η a_max L_{i+1})`` (a backward pass
     from the last goal, reached at rest, so the speed can always be shed before the goals after
     it; η = ``brake_margin`` covers the jerk-limited ramps) and ``v_reach_i`` the same rule forward
     from the start speed. The yaw rate at every goal is 0, so each goal's heading is met exactly at
@@ -32,8 +38,29 @@ Lookahead rule (pass-through velocity at goal i, for every goal but the last)
     velocity that does not fit the next segment's limit box is scaled down.)
     The stop-and-go variant (``lookahead=False``) passes every goal at rest.
 
-Yaw is unwrapped relative to the yaw at the start of each segment, so it turns the short way and
-the reference yaw is continuous (not wrapped to (-π, π]).
+Pass-velocity search (near time-optimal pass states)
+    The rule's velocity is an upper bound, not the answer: for each of the first two goals of a
+    chain, the speeds ``pass_speed_fractions`` × the rule's and the directions
+    ``pass_direction_offsets`` from the bisector are tried in turn (earlier goals fixed, later
+    ones by the rule) and the one giving the shortest whole chain is kept. The rule is one of the
+    candidates, so the chain is never slower than the rule's (default limits: 90ccw plans 5.76 s
+    against 5.91 s, 150zigzag 6.68 s against 6.82 s).
+
+Turning while moving (``turn_speed_product`` C)
+    Each segment is sampled (33 points); where ``planar speed · |yaw rate|`` exceeds C it is
+    stretched in time (ruckig ``minimum_duration``, up to four times), which slows both. With
+    ``v_turn`` above the reference keeps ``|v| |ω| ≤ C`` within 2–3 %. Limit: it also slows long
+    segments with large heading changes (150zigzag, MPC defaults: 8.84 s planned at C = 1.5
+    against 7.02 s without), because the synchronized yaw turns over the whole segment rather
+    than at low speed near the corner.
+
+Missed goals, holding, yaw unwrapping (:class:`LookaheadPlanner`)
+    Goal yaws are unwrapped once per goal sequence (:func:`unwrap_goal_yaws`: the short way; a
+    heading change within 3° of 180° turns toward the side the goal lies on) and every replan
+    keeps them, so noise in the measured yaw cannot flip a half turn. A goal the task has not
+    reported reached ``miss_grace`` s after its planned pass time is replanned alone, reached at
+    rest and held until reported (the stop switch can fire); :class:`StopAndGoPlanner` always
+    plans to the current goal only and holds it. ``run_out`` > 0 passes the last goal moving.
 """
 
 from __future__ import annotations
