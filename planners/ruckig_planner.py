@@ -72,6 +72,8 @@ from typing import Callable, Union
 import numpy as np
 from ruckig import InputParameter, Result, Ruckig, RuckigError, Trajectory
 
+from smoothturn.task import wrap_to_pi
+
 __all__ = [
     "PlannerError",
     "PlannerLimits",
@@ -92,11 +94,6 @@ class PlannerError(RuntimeError):
     def __init__(self, message: str, inputs: dict):
         super().__init__(f"{message}; ruckig inputs: {inputs}")
         self.inputs = inputs
-
-
-def _wrap(angle):
-    """Wrap angle(s) in rad to (-π, π]."""
-    return np.pi - np.mod(np.pi - np.asarray(angle, dtype=float), 2.0 * np.pi)
 
 
 @dataclass(frozen=True)
@@ -335,7 +332,7 @@ def unwrap_goal_yaws(start_yaw: float, goals_w, start_xy=None) -> np.ndarray:
     out = np.empty(goals.shape[0])
     prev = float(start_yaw)
     for i, g in enumerate(goals):
-        d = float(_wrap(g[2] - prev))
+        d = float(wrap_to_pi(g[2] - prev))
         if abs(d) > math.pi - math.radians(3.0):
             rel = g[:2] - prev_xy
             side = math.cos(prev) * rel[1] - math.sin(prev) * rel[0]
@@ -368,10 +365,10 @@ def pass_through_velocities(start_xy, start_vel_xy, goals_w, config: PlannerConf
     v_top = lim.v_max * math.cos(config.cross_angle_min)  # along-track box limit, see above
     speed = np.zeros(n)
     for i in range(n - 1):
-        turn = abs(float(_wrap(math.atan2(dirs[i + 1][1], dirs[i + 1][0]) - math.atan2(dirs[i][1], dirs[i][0]))))
+        turn = abs(float(wrap_to_pi(math.atan2(dirs[i + 1][1], dirs[i + 1][0]) - math.atan2(dirs[i][1], dirs[i][0]))))
         speed[i] = min(config.corner_speed(turn), v_top)
         if math.isfinite(config.turn_speed_product):  # the next segment turns the heading by dpsi
-            dpsi = abs(float(_wrap(goals[i + 1, 2] - goals[i, 2])))
+            dpsi = abs(float(wrap_to_pi(goals[i + 1, 2] - goals[i, 2])))
             if dpsi > 1e-6:  # mean speed L/T and yaw rate dpsi/T with L dpsi / T^2 <= C
                 speed[i] = min(speed[i], math.sqrt(config.turn_speed_product * lengths[i + 1] / dpsi))
     for i in range(n - 2, -1, -1):  # backward: the goals after i must stay reachable
@@ -651,7 +648,7 @@ class LookaheadPlanner:
         ref = self._require_plan().at_time(t) if ref_now is None else ref_now
         state = _check_state(state_w)
         dx, dy = state[0] - ref.pos[0], state[1] - ref.pos[1]
-        return (math.hypot(dx, dy), abs(float(_wrap(state[2] - ref.pos[2]))))
+        return (math.hypot(dx, dy), abs(float(wrap_to_pi(state[2] - ref.pos[2]))))
 
     def update(self, t: float, state_w, goal_index: int, ref_now: Reference | None = None) -> bool:
         """Replan if the goal index changed, the current goal was missed or the tracking error grew
@@ -685,7 +682,7 @@ class LookaheadPlanner:
         ref = traj.at_time(t) if ref_now is None else ref_now
         if big:  # from the measured state, yaw continuous with the reference
             start = state.copy()
-            start[2] = ref.pos[2] + float(_wrap(state[2] - ref.pos[2]))
+            start[2] = ref.pos[2] + float(wrap_to_pi(state[2] - ref.pos[2]))
         else:  # the robot tracks: continue from the reference (no jump, no measured trot sway)
             start = np.concatenate([ref.pos, ref.vel])
         self.trajectory = self._plan(start, k, t, ref.acc)

@@ -40,6 +40,7 @@ import numpy as np
 from smoothturn import go2
 from smoothturn.planners import LookaheadPlanner, Reference
 from smoothturn.sim import MotorCommand, RobotState
+from smoothturn.task import wrap_to_pi
 
 from ..base import Commands, Controller
 from .gait import GaitConfig, GaitScheduler
@@ -48,7 +49,7 @@ from .srb import BatchedConvexMPC, MPCConfig
 from .swing import SwingConfig, raibert_foothold, swing_point
 
 #: PD stand command gains of the fallbacks [N·m/rad, N·m·s/rad]
-STAND_KP, STAND_KD = 60.0, 3.0
+STAND_KP, STAND_KD = go2.STAND_KP, go2.STAND_KD
 _COUNTERS = ("mpc_solves", "qp_failures", "qp_fallback_shift", "qp_fallback_static", "planner_errors",
              "controller_errors", "fallen_stand")
 
@@ -121,11 +122,6 @@ def rpy_from_matrix(R: np.ndarray) -> np.ndarray:
     """``(B, 3)`` ZYX Euler angles (roll, pitch, yaw) of rotation matrices ``(B, 3, 3)``."""
     return np.stack([np.arctan2(R[:, 2, 1], R[:, 2, 2]), -np.arcsin(np.clip(R[:, 2, 0], -1, 1)),
                      np.arctan2(R[:, 1, 0], R[:, 0, 0])], -1)
-
-
-def wrap_angle(a):
-    """Angle(s) wrapped to [-π, π)."""
-    return (a + np.pi) % (2 * np.pi) - np.pi
 
 
 def mpc_inertia(model, leg_inertia_fraction: float) -> np.ndarray:
@@ -432,7 +428,7 @@ class MPCController(Controller):
         R = kin.R[envs]
         com = kin.com_w[envs]
         rpy = rpy_from_matrix(R)
-        rpy[:, 2] = ref_pos[:, 0, 2] + wrap_angle(rpy[:, 2] - ref_pos[:, 0, 2])  # unwrapped next to the reference
+        rpy[:, 2] = ref_pos[:, 0, 2] + wrap_to_pi(rpy[:, 2] - ref_pos[:, 0, 2])  # unwrapped next to the reference
         omega_w = (R @ state.base_ang_vel_b[envs][..., None])[..., 0]
         x0 = np.concatenate([rpy, com, omega_w, state.base_lin_vel_w[envs], np.ones((E, 1))], axis=1)
         # reference at t + dt (k+1), k = 0..N-1

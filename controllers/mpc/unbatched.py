@@ -34,9 +34,10 @@ import pinocchio as pin
 
 from smoothturn import go2
 from smoothturn.sim import MotorCommand, RobotState
+from smoothturn.task import wrap_to_pi
 
 from ..base import Commands, Controller
-from .controller import MPCControllerConfig, make_planner, mpc_inertia, rpy_from_matrix, wrap_angle
+from .controller import MPCControllerConfig, make_planner, mpc_inertia, rpy_from_matrix
 from .gait import GaitScheduler
 from .srb import ConvexMPC
 from .swing import raibert_foothold, swing_point
@@ -126,7 +127,7 @@ class UnbatchedMPCController(Controller):
             return self._act(state, commands)
         except Exception:
             self._counters["controller_errors"] += 1
-            return MotorCommand.pd(go2.DEFAULT_JOINT_POS[None], 60.0, 3.0)
+            return MotorCommand.pd(go2.DEFAULT_JOINT_POS[None], go2.STAND_KP, go2.STAND_KD)
 
     def _reference(self, t: float, state: RobotState, commands: Commands | None):
         """``(N+1, 3)`` pose and ``(N+1, 3)`` rate reference at t, t + dt, …, t + N dt."""
@@ -241,7 +242,7 @@ class UnbatchedMPCController(Controller):
         N, dt = cfg.mpc.horizon, cfg.mpc.dt
         ref_pos, ref_vel = self.ref_pos, self.ref_vel
         rpy = rpy_from_matrix(R[None])[0]
-        yaw = ref_pos[0, 2] + wrap_angle(rpy[2] - ref_pos[0, 2])  # unwrapped next to the reference
+        yaw = ref_pos[0, 2] + wrap_to_pi(rpy[2] - ref_pos[0, 2])  # unwrapped next to the reference
         rpy[2] = yaw
         omega_w = R @ state.base_ang_vel_b[0]
         x0 = np.concatenate([rpy, com, omega_w, state.base_lin_vel_w[0], [1.0]])
