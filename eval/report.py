@@ -25,12 +25,9 @@ def _slug(text: str) -> str:
     return re.sub(r"[^A-Za-z0-9._-]+", "-", text).strip("-") or "track"
 
 
-_atomic = write_text_atomic
-
-
 def write_reports(results, out: Path) -> None:
     """(Re)write results.json, results.csv and table.md for the cells finished so far."""
-    _atomic(out / "results.json", json.dumps(results.to_json(), indent=1, allow_nan=False))
+    write_text_atomic(out / "results.json", json.dumps(results.to_json(), indent=1, allow_nan=False))
     buf = io.StringIO()
     w = csv.DictWriter(buf, fieldnames=CSV_COLUMNS, extrasaction="ignore", lineterminator="\n")
     w.writeheader()
@@ -39,14 +36,11 @@ def write_reports(results, out: Path) -> None:
         if r.get("perturb"):
             flat.update(perturb_axis=r["perturb"]["axis"], perturb_level=r["perturb"]["level"])
         w.writerow({k: ("" if v is None else v) for k, v in flat.items()})
-    _atomic(out / "results.csv", buf.getvalue())
-    _atomic(out / "table.md", table_markdown(results))
+    write_text_atomic(out / "results.csv", buf.getvalue())
+    write_text_atomic(out / "table.md", table_markdown(results))
 
 
 # --------------------------------------------------------------------------- table.md
-
-
-_th_from_dict = Thresholds.from_json
 
 
 def _th_key(d: dict) -> tuple:
@@ -102,7 +96,7 @@ def table_markdown(results) -> str:
     notes = []
     for thd in cfg["thresholds"]:
         tk = _th_key(thd)
-        th = _th_from_dict(thd)
+        th = Thresholds.from_json(thd)
         best = {}
         for t in tracks:
             rows = [by[(tk, c, _pkey(pd), t)] for c, pd, _ in ctrls if (tk, c, _pkey(pd), t) in by]
@@ -175,7 +169,7 @@ def metrics_markdown(results) -> list[str]:
     for thd in cfg["thresholds"]:
         tk = _th_key(thd)
         for i, (c, pd, name) in enumerate(_entries(cfg)):
-            cells = [_th_from_dict(thd).label() if i == 0 else "", name]
+            cells = [Thresholds.from_json(thd).label() if i == 0 else "", name]
             for t in tracks:
                 r = by.get((tk, c, _pkey(pd), t))
                 cells += ["…"] * len(METRIC_COLUMNS) if r is None else [_fmt(r.get(k), f) for k, _, f in METRIC_COLUMNS]
@@ -221,7 +215,7 @@ def write_plots(results, out: Path) -> list[Path]:
                     seg = np.stack([pts[:-1], pts[1:]], axis=1)
                     ax.add_collection(LineCollection(seg, array=a[1:, 3], cmap="viridis", norm=norm, lw=1.5))
                 _draw_goals(ax, start, goals)
-                ax.set_title(f"{c}  {_th_from_dict(thd).label()}", fontsize=8)
+                ax.set_title(f"{c}  {Thresholds.from_json(thd).label()}", fontsize=8)
                 if j == 0:
                     ax.set_ylabel("y (m)")
                 if i == nr - 1:
@@ -247,7 +241,7 @@ def write_plots(results, out: Path) -> list[Path]:
                     ax.plot(a[:, 0], a[:, 3], color=colors[j % len(colors)], lw=1.0, alpha=0.7,
                             label=c if k == 0 else None)
             ax.set_ylabel("speed (m/s)")
-            ax.set_title(_th_from_dict(thd).label(), fontsize=9)
+            ax.set_title(Thresholds.from_json(thd).label(), fontsize=9)
             ax.grid(alpha=0.3)
             if i == 0:
                 ax.legend(fontsize=8, loc="upper right")

@@ -14,8 +14,11 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
+from smoothturn.fileio import write_text_atomic
+from smoothturn.task import Thresholds
+
 from .perturb import AXES, Perturbation
-from .report import _atomic, _slug, _th_from_dict, _th_key
+from .report import _slug, _th_key
 from .runner import evaluate
 
 
@@ -25,8 +28,8 @@ def stress(axis: str, levels, out_dir, plots: bool = True, **eval_kwargs):
     out = Path(out_dir)
     res = evaluate(perturb=perts, out_dir=out, plots=False, **eval_kwargs)
     doc = stress_json(axis, [p.level for p in perts], res)
-    _atomic(out / "stress.json", json.dumps(doc, indent=1, allow_nan=False))
-    _atomic(out / "stress.md", stress_markdown(doc))
+    write_text_atomic(out / "stress.json", json.dumps(doc, indent=1, allow_nan=False))
+    write_text_atomic(out / "stress.md", stress_markdown(doc))
     if plots:
         write_stress_plots(doc, out)
     return doc, res
@@ -56,7 +59,7 @@ def stress_markdown(doc) -> str:
         t = tr["name"]
         for thd in cfg["thresholds"]:
             tk = _th_key(thd)
-            lines += [f"## {t}, {_th_from_dict(thd).label()}", ""]
+            lines += [f"## {t}, {Thresholds.from_json(thd).label()}", ""]
             head = ["Controller"] + [f"{axis} {lv:g} {unit}" for lv in doc["levels"]]
             lines.append("| " + " | ".join(head) + " |")
             lines.append("|" + "|".join([":--"] + ["--:"] * len(doc["levels"])) + "|")
@@ -103,7 +106,7 @@ def write_stress_plots(doc, out: Path) -> list[Path]:
                         ax.plot(*zip(*pts), marker="o", label=c)
                 ax.set_ylim(-3, 103)
                 ax.set_ylabel(title)
-                ax.set_title(f"{t} {_th_from_dict(thd).label()}", fontsize=9)
+                ax.set_title(f"{t} {Thresholds.from_json(thd).label()}", fontsize=9)
                 ax.grid(alpha=0.3)
                 if i == len(ths) - 1:
                     ax.set_xlabel(f"{doc['axis']} ({doc['unit']})")

@@ -11,6 +11,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from smoothturn.fileio import json_number
+
 __all__ = [
     "wrap_to_pi", "Thresholds", "PAPER_THRESHOLDS", "TRAIN_THRESHOLDS", "goal_reached",
     "base_frame_goals", "GoalTracker", "kernel", "pose_error", "sequential_reward",
@@ -71,9 +73,8 @@ class Thresholds:
     def to_json(self) -> dict:
         """``{"xy", "yaw_deg", "xy_stop", "yaw_stop_deg"}`` [m, deg] for files: infinity as the
         string ``"inf"`` (JSON has no Infinity), values rounded to 9 decimals."""
-        from smoothturn.fileio import json_number as num
-        return {"xy": num(self.xy), "yaw_deg": num(math.degrees(self.yaw)),
-                "xy_stop": num(self.xy_stop), "yaw_stop_deg": num(math.degrees(self.yaw_stop))}
+        return {"xy": json_number(self.xy), "yaw_deg": json_number(math.degrees(self.yaw)),
+                "xy_stop": json_number(self.xy_stop), "yaw_stop_deg": json_number(math.degrees(self.yaw_stop))}
 
     @classmethod
     def from_json(cls, d: dict) -> "Thresholds":

@@ -100,16 +100,14 @@ def goal_heading(ctx, sigma: float, gate_s: float, within: float):
 def agility(ctx, v_max: float, heading_tol: float, radius: float):
     """ABS: forward speed / ``v_max`` while the goal's bearing is within ``heading_tol`` rad and
     d > ``radius``; 1 inside ``radius``."""
-    pose, goal = ctx.state.pose_w, ctx.goal_w
-    bearing = wrap_to_pi(np.arctan2(goal[:, 1] - pose[:, 1], goal[:, 0] - pose[:, 0]) - pose[:, 2])
-    far = np.clip(ctx.state.base_lin_vel_b[:, 0], 0, None) / v_max * (np.abs(bearing) < heading_tol)
+    far = np.clip(ctx.state.base_lin_vel_b[:, 0], 0, None) / v_max * (np.abs(_goal_bearing(ctx)) < heading_tol)
     return np.where(ctx.d_xy > radius, far, 1.0)
 
 
-def _goal_bearing_cos(ctx):
-    """cos of the angle between the robot's heading and the direction to the goal."""
+def _goal_bearing(ctx):
+    """(B,) direction to the goal relative to the robot's heading, wrapped to (−π, π] [rad]."""
     pose, goal = ctx.state.pose_w, ctx.goal_w
-    return np.cos(np.arctan2(goal[:, 1] - pose[:, 1], goal[:, 0] - pose[:, 0]) - pose[:, 2])
+    return wrap_to_pi(np.arctan2(goal[:, 1] - pose[:, 1], goal[:, 0] - pose[:, 0]) - pose[:, 2])
 
 
 def stall(ctx, speed: float, yaw_rate: float, distance: float, facing_cos: float | None = None):
@@ -118,7 +116,7 @@ def stall(ctx, speed: float, yaw_rate: float, distance: float, facing_cos: float
     st = ctx.state
     still = (st.planar_speed < speed) & (np.abs(st.yaw_rate) < yaw_rate) & (ctx.d_xy > distance)
     if facing_cos is not None:
-        still &= _goal_bearing_cos(ctx) < facing_cos
+        still &= np.cos(_goal_bearing(ctx)) < facing_cos
     return still.astype(float)
 
 
@@ -229,10 +227,10 @@ class RewardTerm:
             raise ValueError(f"reward function {self.func!r} is not callable")
 
     def to_dict(self) -> dict:
-        return {"func": f"{self.func.__module__}:{self.func.__qualname__}", "weight": self.weight, "params": dict(self.params), "clip": self.clip}
+        return {"func": f"{self.func.__module__}:{self.func.__qualname__}", "weight": self.weight,
+                "params": dict(self.params), "clip": self.clip}
 
 
-_SEQ = SeqRewardConfig()
 #: Regularization shared by both policies (ABS's values), in this order after the task terms.
 REGULARIZATION = {
     "torques": RewardTerm(torques, -5e-4),
@@ -251,7 +249,7 @@ REGULARIZATION = {
 #: SmoothTurn: the paper's sequential reward (weight ours) plus our ``progress`` shaping term
 #: (docs/training.md gives the reasons and the measurements behind every weight that is not ABS's).
 SMOOTHTURN_REWARDS = {
-    "seq": RewardTerm(seq, 10.0, asdict(_SEQ)),
+    "seq": RewardTerm(seq, 10.0, asdict(SeqRewardConfig())),
     "progress": RewardTerm(progress, 2.0, {"v_cap": 3.0}),
     **REGULARIZATION,
 }
@@ -354,8 +352,8 @@ class EnvConfig:
 
 
 def _replace_nested(cur, v: Mapping, where: str):
-    known = {f.name: f for f in fields(cur)}
-    bad = sorted(set(v) - set(known))
+    known = {f.name for f in fields(cur)}
+    bad = sorted(set(v) - known)
     if bad:
         raise ValueError(f"unknown {where} field(s) {bad}; known: {sorted(known)}")
     return replace(cur, **{k: (tuple(x) if isinstance(x, list) else x) for k, x in v.items()})
@@ -369,16 +367,12 @@ def _merge_rewards(cur: Mapping[str, RewardTerm], new: Mapping[str, Any]) -> dic
         bad = sorted(set(spec) - {"func", "weight", "params", "clip"})
         if bad:
             raise ValueError(f"reward {name!r}: unknown key(s) {bad}; expected func, weight, params, clip")
-        if name in out:
-            old = out[name]
-            out[name] = RewardTerm(spec.get("func", old.func), float(spec.get("weight", old.weight)),
-                                   {**old.params, **spec.get("params", {})}, bool(spec.get("clip", old.clip)))
-        elif "func" in spec:
-            out[name] = RewardTerm(spec["func"], float(spec.get("weight", 1.0)), dict(spec.get("params", {})),
-                                   bool(spec.get("clip", True)))
-        else:
+        if name not in out and "func" not in spec:
             raise ValueError(f"reward {name!r}: a new term needs 'func' ('module:function'); "
                              f"known terms: {sorted(out)}")
+        old = out.get(name) or RewardTerm(spec["func"], 1.0)  # a new term: weight 1, no parameters, clipped
+        out[name] = RewardTerm(spec.get("func", old.func), float(spec.get("weight", old.weight)),
+                               {**old.params, **spec.get("params", {})}, bool(spec.get("clip", old.clip)))
     return out
 
 

@@ -46,7 +46,16 @@ KP, KD = go2.PD_KP, go2.PD_KD
 #: ``legs``: one value per leg, FL↔FR and RL↔RR; ``joints``: 12 joint values, legs swapped and hip
 #: angles negated; ``vector``: (x, −y, z); ``pseudovector`` (angular velocity): (−x, y, −z);
 #: ``goal``: (Δx, −Δy, −Δθ); ``none``: unchanged.
-MIRRORS = ("legs", "joints", "vector", "pseudovector", "goal", "none")
+_LEG_SWAP = (1, 0, 3, 2)  # FL FR RL RR → FR FL RR RL
+#: (permutation, sign) of one term's values under each mirror ("none": identity of any size)
+_MIRROR = {
+    "legs": (_LEG_SWAP, (1.0,) * 4),
+    "joints": (tuple(3 * leg + j for leg in _LEG_SWAP for j in range(3)), (-1.0, 1.0, 1.0) * 4),
+    "vector": ((0, 1, 2), (1.0, -1.0, 1.0)),
+    "pseudovector": ((0, 1, 2), (-1.0, 1.0, -1.0)),
+    "goal": ((0, 1, 2), (1.0, -1.0, -1.0)),
+}
+MIRRORS = (*_MIRROR, "none")
 
 
 @dataclass(frozen=True)
@@ -96,30 +105,21 @@ def privileged_terms(actor_time_left: bool = True) -> list[ObsTerm]:
     return list(PRIVILEGED_TERMS) + ([] if actor_time_left else [ObsTerm("time_left", 1)])
 
 
-_LEG_SWAP = (1, 0, 3, 2)  # FL FR RL RR → FR FL RR RL
-
-
 def mirror_map(term_list: list[ObsTerm]) -> tuple[np.ndarray, np.ndarray]:
     """``(perm, sign)`` with ``mirrored = x[..., perm] * sign`` for the concatenation of ``term_list``."""
     perm, sign = [], []
     start = 0
     for t in term_list:
-        if t.mirror == "legs":
-            p, s = list(_LEG_SWAP), [1.0] * 4
-        elif t.mirror == "joints":
-            p = [3 * leg + j for leg in _LEG_SWAP for j in range(3)]
-            s = [-1.0, 1.0, 1.0] * 4
-        elif t.mirror in ("vector", "pseudovector", "goal"):
-            p = [0, 1, 2]
-            s = {"vector": [1.0, -1.0, 1.0], "pseudovector": [-1.0, 1.0, -1.0], "goal": [1.0, -1.0, -1.0]}[t.mirror]
-        elif t.mirror == "none":
-            p, s = list(range(t.size)), [1.0] * t.size
+        if t.mirror == "none":
+            p, s = tuple(range(t.size)), (1.0,) * t.size
+        elif t.mirror in _MIRROR:
+            p, s = _MIRROR[t.mirror]
         else:
             raise ValueError(f"observation term {t.name!r}: unknown mirror {t.mirror!r}; expected one of {MIRRORS}")
         if len(p) != t.size:
             raise ValueError(f"observation term {t.name!r}: mirror {t.mirror!r} needs size {len(p)}, not {t.size}")
         perm += [start + i for i in p]
-        sign += s
+        sign += list(s)
         start += t.size
     return np.array(perm), np.array(sign, dtype=np.float32)
 
@@ -157,10 +157,8 @@ def policy_observation(contact_filt, ang_vel_b, gravity_b, joint_pos, joint_vel,
         "last_action": last_action,
         "time_left": None if time_left_frac is None else np.asarray(time_left_frac, dtype=np.float64).reshape(B, 1),
     }
-    blocks = [values[t.name] * t.scale if t.scale != 1.0 else values[t.name] for t in PROPRIO_TERMS
-              if values[t.name] is not None]
-    goals = lookahead_b.reshape(B, -1)
-    blocks.append(goals * GOAL_TERM.scale if GOAL_TERM.scale != 1.0 else goals)
+    blocks = [values[t.name] * t.scale for t in PROPRIO_TERMS if values[t.name] is not None]
+    blocks.append(lookahead_b.reshape(B, -1) * GOAL_TERM.scale)
     return np.concatenate(blocks, axis=1).astype(np.float32)
 
 
