@@ -22,11 +22,15 @@ JOINT_NAMES = tuple(f"{leg}_{part}_joint" for leg in LEGS for part in ("hip", "t
 FOOT_NAMES = tuple(f"{leg}_foot" for leg in LEGS)
 NUM_JOINTS = 12
 
-#: Standing configuration from go2.srdf's "standing" group state (joint order above).
-DEFAULT_JOINT_POS = np.array([0.068, 0.785, -1.44, -0.068, 0.785, -1.44,
-                              0.068, 0.785, -1.44, -0.068, 0.785, -1.44])
-#: Base height of the SRDF's standing state [m] (feet ~on the ground).
-STANDING_HEIGHT = 0.335
+#: The stand pose shared by every controller (the policies' action and observation offset, the
+#: `stand` controller, the evaluator's settle, the MPC's nominal pose), joint order above: legged_gym's
+#: Go2 pose (hip ±0.1, thigh 0.8 front / 1.0 rear, calf −1.5). A PD stand at the policies' gains
+#: (kp 25, kd 0.6) holds it (base ~0.25 m); the SRDF's "standing" state (:func:`srdf_standing_joint_pos`,
+#: thigh 0.785 on all legs) tips over backwards at kp 25 (docs/training.md, `tests/test_go2.py`).
+DEFAULT_JOINT_POS = np.array([0.1, 0.8, -1.5, -0.1, 0.8, -1.5,
+                              0.1, 1.0, -1.5, -0.1, 1.0, -1.5])
+#: Base height of the stand pose with the front feet on the ground [m] (rear feet 9 mm above).
+STANDING_HEIGHT = 0.32
 #: The policies' joint PD gains [N·m/rad, N·m·s/rad] (legged_gym's Go2), also the model actuators' defaults.
 PD_KP, PD_KD = 25.0, 0.6
 #: PD gains [N·m/rad, N·m·s/rad] of the stand pose held by the `stand` controller, the evaluator's
@@ -246,7 +250,7 @@ def mj_to_pin_q(qpos: np.ndarray) -> np.ndarray:
 
 
 def srdf_standing_joint_pos() -> np.ndarray:
-    """The SRDF's "standing" joint values, in JOINT_NAMES order (DEFAULT_JOINT_POS is a copy)."""
+    """The SRDF's "standing" joint values, in JOINT_NAMES order (not held at kp 25; see DEFAULT_JOINT_POS)."""
     text = srdf_path().read_text()
     state = re.search(r'<group_state name="standing".*?</group_state>', text, re.S).group(0)
     values = dict(re.findall(r'<joint name="(\w+)" value="([^"]+)"', state))

@@ -31,7 +31,30 @@ def test_sizes_mass_limits(models):
     assert sum(i.mass for i in pm.inertias) == pytest.approx(16.085, abs=1e-6)
     np.testing.assert_allclose(m.jnt_actfrcrange[1:, 1], go2.TORQUE_LIMIT)
     assert [pm.names[i] for i in range(2, 14)] == list(go2.JOINT_NAMES)
-    np.testing.assert_allclose(go2.srdf_standing_joint_pos(), go2.DEFAULT_JOINT_POS)
+    assert go2.srdf_standing_joint_pos()[1] == pytest.approx(0.785)  # the SRDF's state reads back
+
+
+def _pd_stand(joint_pos, seconds=5.0):
+    """Base height and tilt [rad] after a pure PD stand at the policies' gains (kp 25, kd 0.6)."""
+    m = go2.build_mj_model()
+    d = mujoco.MjData(m)
+    d.qpos[:] = go2.standing_qpos()
+    d.qpos[7:] = joint_pos
+    for _ in range(int(seconds / m.opt.timestep)):
+        d.ctrl[:] = go2.PD_KP * joint_pos  # the actuators add -kp q - kd qd (kp 25, kd 0.6)
+        mujoco.mj_step(m, d)
+    up = np.array([0, 0, 1.0])
+    zb = np.zeros(9)
+    mujoco.mju_quat2Mat(zb, d.qpos[3:7])
+    return d.qpos[2], float(np.arccos(np.clip(zb.reshape(3, 3)[:, 2] @ up, -1, 1)))
+
+
+def test_default_pose_is_held_at_policy_gains_and_srdf_pose_is_not():
+    """The stand pose every controller shares stays up under a PD stand at kp 25; the SRDF's tips over."""
+    h, tilt = _pd_stand(go2.DEFAULT_JOINT_POS)
+    assert h > 0.22 and tilt < 0.1
+    h_srdf, tilt_srdf = _pd_stand(go2.srdf_standing_joint_pos())
+    assert h_srdf < 0.2 or tilt_srdf > 0.5
 
 
 def test_com_feet_and_jacobians_agree(models):
