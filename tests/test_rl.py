@@ -368,3 +368,34 @@ def test_mirror_augmentation_doubles_batches_and_is_an_involution(tmp_path):
               ppo=PPOConfig(num_steps_per_env=4, num_learning_epochs=1, num_mini_batches=1, hidden_dims=(32, 32),
                             symmetry=True))
     assert s["iterations"] == 1
+
+
+def test_sigterm_stops_training_after_the_iteration_and_keeps_it(tmp_path):
+    """`kill` (SIGTERM) ends a run like --max-minutes: it saves, exports, exits 0 and resumes."""
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    cfg = tmp_path / "small.toml"
+    cfg.write_text('task = "smoothturn"\n[ppo]\nnum_steps_per_env = 4\nnum_learning_epochs = 1\n'
+                   'num_mini_batches = 1\nhidden_dims = [32, 32]\n[train]\nnum_envs = 8\niterations = 100000\n')
+    out = tmp_path / "run"
+    cmd = [sys.executable, "-c", "import sys; from smoothturn.cli import main; sys.exit(main(sys.argv[1:]))",
+           "train", "--config", str(cfg), "--threads", "1", "--out", str(out)]
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    t0 = time.time()
+    while not ((out / "progress.csv").exists() and len((out / "progress.csv").read_text().splitlines()) >= 3):
+        assert proc.poll() is None and time.time() - t0 < 120, "training did not start"
+        time.sleep(0.2)
+    proc.send_signal(signal.SIGTERM)
+    log, _ = proc.communicate(timeout=120)
+    assert proc.returncode == 0, log
+    assert "SIGTERM received" in log
+    it = torch.load(out / "checkpoint.pt", weights_only=False)["iter"]
+    rows = (out / "progress.csv").read_text().strip().splitlines()[1:]
+    assert int(rows[-1].split(",")[0]) == it + 1 >= 2  # every logged iteration is in the checkpoint
+    assert (out / "policy.json").exists() and (out / "policy.pt").exists()
+    res = subprocess.run(cmd + ["--resume", "--iterations", "1"], capture_output=True, text=True, timeout=120)
+    assert res.returncode == 0, res.stdout + res.stderr
+    assert torch.load(out / "checkpoint.pt", weights_only=False)["iter"] == it + 1

@@ -22,6 +22,8 @@ import io
 import json
 import os
 import shutil
+import signal
+import threading
 import time
 from dataclasses import asdict, dataclass, fields, replace
 from pathlib import Path
@@ -117,6 +119,9 @@ def _wrap_logger(logger, runner: "TrainingRunner", print_fn, max_minutes: float 
         if max_minutes is not None and runner.run_minutes() > max_minutes:
             print_fn(f"stopping: --max-minutes {max_minutes} reached")
             raise StopTraining
+        if runner.stop_signal is not None:
+            print_fn(f"stopping: {signal.Signals(runner.stop_signal).name} received (saved at iteration {it})")
+            raise StopTraining
 
     logger.log = log
 
@@ -131,6 +136,7 @@ class TrainingRunner(OnPolicyRunner):
         self.out_dir = Path(out_dir)
         self.samples, self.wall0 = 0, 0.0
         self.t_start = time.time()
+        self.stop_signal: int | None = None  #: set by SIGTERM/SIGHUP: stop (save, export) after this iteration
         _wrap_logger(self.logger, self, print_fn, max_minutes)
         self._csv = None
 
@@ -318,6 +324,7 @@ def train(task: str, out_dir: str | Path, num_envs: int = 1024, iterations: int 
                                                  "rsl_rl": ppo.to_rsl_rl(), "seed": seed}, indent=2, default=str,
                                                 allow_nan=False))
     runner.open_csv(runner.current_learning_iteration if ckpt is not None else None)
+    previous = _stop_on_signals(runner)
     try:
         runner.learn(iterations)
     except StopTraining:
@@ -328,6 +335,8 @@ def train(task: str, out_dir: str | Path, num_envs: int = 1024, iterations: int 
         raise
     finally:
         runner.close()
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)
     done = runner.current_learning_iteration + 1
     summary = {"iterations": done, "samples": runner.samples, "wall_time_s": runner.wall_time(),
                "curriculum_c": env.curriculum.c}
@@ -336,6 +345,19 @@ def train(task: str, out_dir: str | Path, num_envs: int = 1024, iterations: int 
                                          "curriculum_c": env.curriculum.c, "seed": seed})
     plot_curve(out)
     return summary
+
+
+def _stop_on_signals(runner: TrainingRunner) -> dict:
+    """SIGTERM and SIGHUP (``kill``, a closed terminal, a batch system's time limit) end the run like
+    ``--max-minutes``: the current iteration finishes, then the runner saves and exports. Returns the
+    previous handlers (none are installed outside the main thread)."""
+    if threading.current_thread() is not threading.main_thread():
+        return {}
+    previous = {}
+    for sig in (signal.SIGTERM, getattr(signal, "SIGHUP", None)):
+        if sig is not None:
+            previous[sig] = signal.signal(sig, lambda signum, frame: setattr(runner, "stop_signal", signum))
+    return previous
 
 
 def _check_same_config(saved: dict, now: dict, where: Path) -> None:
