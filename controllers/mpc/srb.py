@@ -46,6 +46,8 @@ import numpy as np
 import proxsuite
 
 GRAVITY = 9.81
+#: Decimals [N] the stance forces of every solved QP are rounded to (see BatchedConvexMPC.solve).
+FORCE_DECIMALS = 6
 NX, NU = 13, 12
 
 
@@ -522,6 +524,10 @@ class BatchedConvexMPC:
             failed = []
             solved_status = proxsuite.proxqp.QPSolverOutput.PROXQP_SOLVED
             for e, (x, st) in zip(todo, solved):
+                # 1 µN grid: proxsuite's dense solver returns bit-different solutions for bit-identical
+                # inputs (~1e-16, depending on its allocations; docs/eval.md), and the closed loop would
+                # amplify them; rounded, the same inputs give the same forces in any process.
+                x = np.round(x, FORCE_DECIMALS)
                 status[e] = "PROXQP_SOLVED" if st == solved_status else str(st).split(".")[-1]
                 if st == solved_status and self._violation(x) < 1.0:
                     ok[e] = True
