@@ -396,6 +396,7 @@ def test_sigterm_stops_training_after_the_iteration_and_keeps_it(tmp_path):
     rows = (out / "progress.csv").read_text().strip().splitlines()[1:]
     assert int(rows[-1].split(",")[0]) == it + 1 >= 2  # every logged iteration is in the checkpoint
     assert (out / "policy.json").exists() and (out / "policy.pt").exists()
+    cmd[cmd.index("--threads") + 1] = "2"  # the thread count may change on resume
     res = subprocess.run(cmd + ["--resume", "--iterations", "1"], capture_output=True, text=True, timeout=120)
     assert res.returncode == 0, res.stdout + res.stderr
     assert torch.load(out / "checkpoint.pt", weights_only=False)["iter"] == it + 1

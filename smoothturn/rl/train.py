@@ -361,7 +361,9 @@ def _stop_on_signals(runner: TrainingRunner) -> dict:
 
 
 def _check_same_config(saved: dict, now: dict, where: Path) -> None:
-    """A resumed run keeps its configuration (only the seed moves on)."""
+    """A resumed run keeps its configuration (only the seed moves on; the thread count is the
+    machine's, not the run's: a run may resume with more or fewer ``--threads``)."""
+    saved, now = (dict(d, sim={k: v for k, v in d.get("sim", {}).items() if k != "nthread"}) for d in (saved, now))
     keys = sorted(k for k in set(saved) | set(now) if k != "seed" and saved.get(k) != now.get(k))
     if keys:
         raise ValueError(f"--resume: the configuration differs from {where}'s in {keys}; resume with the run's "
