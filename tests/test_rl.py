@@ -400,3 +400,20 @@ def test_sigterm_stops_training_after_the_iteration_and_keeps_it(tmp_path):
     res = subprocess.run(cmd + ["--resume", "--iterations", "1"], capture_output=True, text=True, timeout=120)
     assert res.returncode == 0, res.stdout + res.stderr
     assert torch.load(out / "checkpoint.pt", weights_only=False)["iter"] == it + 1
+
+
+def test_export_checkpoint_matches_the_runs_own_export(tmp_path):
+    """`smoothturn export RUN --checkpoint model_K.pt --out DIR` gives the policy the run's end exported."""
+    from smoothturn.rl.train import export_checkpoint
+
+    out = tmp_path / "run"
+    train("baseline", out, num_envs=8, iterations=2, ppo=SMALL_PPO, nthread=1, print_fn=lambda s: None)
+    last = max(out.glob("model_*.pt"), key=lambda p: int(p.stem.split("_")[1]))
+    exp = export_checkpoint(out, last.name, tmp_path / "exp").parent
+    a, b = json.loads((out / "policy.json").read_text()), json.loads((exp / "policy.json").read_text())
+    assert b["checkpoint"] == last.name and b["obs_layout"] == a["obs_layout"] and b["samples"] == a["samples"]
+    obs = torch.randn(7, a["obs_dim"])
+    with torch.inference_mode():
+        np.testing.assert_array_equal(PolicyController(exp).net(obs).numpy(), PolicyController(out).net(obs).numpy())
+    with pytest.raises(FileNotFoundError, match="model_999.pt"):
+        export_checkpoint(out, "model_999.pt", tmp_path / "none")

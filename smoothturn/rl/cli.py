@@ -39,6 +39,10 @@ def add_cli(sub) -> None:
                                    "model's metadata. The ONNX actions are checked against TorchScript on random "
                                    "observations before the file is written.")
     e.add_argument("policy_dir", metavar="POLICY_DIR", help="e.g. runs/smoothturn or assets/policies/baseline")
+    e.add_argument("--checkpoint", metavar="FILE", default=None,
+                   help="instead: export this checkpoint of the run POLICY_DIR (e.g. model_300.pt, also while "
+                        "the run goes on) to --out: policy.pt, policy.json and policy.onnx")
+    e.add_argument("--out", metavar="DIR", default=None, help="with --checkpoint: where to write the policy")
     e.set_defaults(func=_export_cli)
 
 
@@ -120,6 +124,17 @@ def _export_cli(args) -> int:
     from smoothturn.cli import UserError
     from smoothturn.rl.export import PolicyExportError, export_onnx
 
+    if args.checkpoint is not None:
+        from smoothturn.rl.train import export_checkpoint
+
+        if args.out is None:
+            raise UserError("export --checkpoint needs --out DIR")
+        try:
+            path = export_checkpoint(args.policy_dir, args.checkpoint, args.out)
+        except FileNotFoundError as exc:
+            raise UserError(str(exc)) from None
+        print(f"wrote {path} and policy.json, policy.onnx beside it")
+        return 0
     try:
         path, err = export_onnx(args.policy_dir)
     except PolicyExportError as exc:

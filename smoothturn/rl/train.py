@@ -244,6 +244,32 @@ def export_policy(out_dir: Path, runner, env_cfg: EnvConfig, extra: dict) -> Pat
     return out_dir / "policy.pt"
 
 
+def export_checkpoint(run_dir: str | Path, checkpoint: str | Path, out_dir: str | Path) -> Path:
+    """Export one checkpoint of a run (e.g. ``model_300.pt`` while the run goes on) to ``out_dir``:
+    ``policy.pt``, ``policy.json``, ``policy.onnx``, as the run's end would write them. The run's
+    ``config.json`` gives the environment and PPO settings."""
+    run_dir, out = Path(run_dir), Path(out_dir)
+    ckpt_path = Path(checkpoint) if Path(checkpoint).is_absolute() or Path(checkpoint).exists() \
+        else run_dir / checkpoint
+    cfg_path = run_dir / "config.json"
+    if not cfg_path.exists() or not ckpt_path.exists():
+        raise FileNotFoundError(f"export: need {cfg_path} and {ckpt_path}")
+    cfg = json.loads(cfg_path.read_text())
+    env_cfg = EnvConfig.from_dict({**cfg["env"], "num_envs": 4}, base=EnvConfig.for_task(cfg["task"]))
+    ppo = PPOConfig.from_dict(cfg["ppo"])
+    out.mkdir(parents=True, exist_ok=True)
+    env = NavEnv(env_cfg)
+    runner = make_runner(env, ppo, out, print_fn=lambda s: None)
+    ckpt = runner.load(str(ckpt_path))
+    try:
+        return export_policy(out, runner, env_cfg, {
+            "iterations": int(ckpt["iter"]) + 1, "samples": runner.samples,
+            "wall_time_s": round(float(ckpt["wall_time"]), 1), "curriculum_c": env.curriculum.c,
+            "seed": cfg.get("seed"), "checkpoint": ckpt_path.name})
+    finally:
+        runner.close()
+
+
 def truncate_progress(csv_path: Path, last_iteration: int) -> None:
     """Drop rows after ``last_iteration`` (written after the checkpoint a resumed run starts from)."""
     rows = list(csv.DictReader(csv_path.open()))
