@@ -10,7 +10,7 @@ Per call, vectorized over envs (and legs):
 
 1. :class:`.kinematics.LegKinematics` (constants from the Pinocchio model of the same URDF as
    MuJoCo): foot positions, world-aligned foot Jacobians, CoM, the legs' nonlinear effects. The
-   MPC's inertia is the trunk's plus a fraction of the legs' (``ccrba`` at the SRDF standing pose).
+   MPC's inertia is the trunk's plus a fraction of the legs' (``ccrba`` at the stand pose ``go2.DEFAULT_JOINT_POS``).
 2. Gait clocks (trot, :class:`.gait.GaitScheduler`): an env stands (all feet down) when its
    reference is at rest and the robot is slow, and trots otherwise.
 3. Every ``mpc_every`` calls: each env's planner (per env, ruckig) gives the reference over the
@@ -125,7 +125,7 @@ def rpy_from_matrix(R: np.ndarray) -> np.ndarray:
 
 
 def mpc_inertia(model, leg_inertia_fraction: float) -> np.ndarray:
-    """``(3, 3)`` MPC body inertia [kg·m²]: trunk + fraction × (composite at the SRDF stand − trunk)."""
+    """``(3, 3)`` MPC body inertia [kg·m²]: trunk + fraction × (composite at the stand pose − trunk)."""
     import pinocchio as pin
 
     q0 = go2.mj_to_pin_q(go2.standing_qpos())

@@ -12,8 +12,8 @@ Between solves the stance forces follow the solved force sequence in time.
 
 Per call:
 1. Pinocchio (same URDF as MuJoCo): foot positions, foot Jacobians (world-aligned), CoM, the
-   leg's nonlinear effects; the composite inertia for the MPC comes from ``ccrba`` at the SRDF
-   standing pose.
+   leg's nonlinear effects; the composite inertia for the MPC comes from ``ccrba`` at the stand
+   pose ``go2.DEFAULT_JOINT_POS``.
 2. Gait clock (trot, :mod:`.gait`); it stands (all feet down) when the reference is at rest and
    the robot is slow, and trots otherwise.
 3. Every ``mpc_every`` calls: the planner's reference over the horizon → ``X_ref``; lever arms
