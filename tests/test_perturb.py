@@ -107,16 +107,16 @@ def test_push_changes_trunk_velocity_by_the_asked_amount():
 
 
 def test_same_seed_same_pushes_for_two_controllers_and_levels():
-    a = _batch(Perturbation("push", 1.0), Stand(), episodes=[3, 4], time_limit=6.0).run()
+    a = _batch(Perturbation("push", 1.0), Stand(), episodes=[3, 4], time_limit=10.0).run()
     from smoothturn.controllers import make
-    b = _batch(Perturbation("push", 1.0), make("smoothturn"), episodes=[3, 4], time_limit=6.0).run()
+    b = _batch(Perturbation("push", 1.0), make("smoothturn"), episodes=[3, 4], time_limit=10.0).run()
     for j in range(2):  # the policy's batch stops when its episodes end: compare what both met
         n = len(b.layer.pushes_done[j])
         assert n >= 2 and a.layer.pushes_done[j][:n] == b.layer.pushes_done[j]
     # a record counts the pushes before its episode ended (the policy succeeds early, Stand times out)
     rec_a, rec_b = a.records()[0], b.records()[0]
     assert rec_b["outcome"] == "success" and rec_a["outcome"] == "timeout"
-    times, _ = push_schedule(0, 3, 6.0)
+    times, _ = push_schedule(0, 3, 10.0)
     assert rec_a["perturb"]["pushes"] == len(times)
     assert rec_b["perturb"]["pushes"] == int(np.sum(times < rec_b["time"])) < len(times)
     t1, d1 = push_schedule(0, 3, 10.0)
