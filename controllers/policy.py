@@ -69,7 +69,11 @@ class PolicyController(Controller):
             if abs(float(meta.get(key, float("nan"))) - want) > 1e-9:
                 raise PolicyLoadError(f"{meta_path}: {key}={meta.get(key)} but this controller uses {want}")
         if not np.allclose(meta.get("default_joint_pos", []), go2.DEFAULT_JOINT_POS):
-            raise PolicyLoadError(f"{meta_path}: default joint positions differ from smoothturn.go2.DEFAULT_JOINT_POS")
+            raise PolicyLoadError(
+                f"{meta_path}: default joint positions differ from smoothturn.go2.DEFAULT_JOINT_POS: the policy was "
+                f"trained at another stand pose ({np.round(meta.get('default_joint_pos', []), 3).tolist()} against "
+                f"{go2.DEFAULT_JOINT_POS.tolist()}; the pose changed on 2026-12-13, docs/training.md); retrain it "
+                "or use the smoothturn version it was trained with")
         if expected_task is not None and meta.get("task") != expected_task:
             raise PolicyLoadError(f"{meta_path}: a {meta.get('task')!r} policy, expected {expected_task!r}")
         try:

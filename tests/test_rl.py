@@ -417,3 +417,19 @@ def test_export_checkpoint_matches_the_runs_own_export(tmp_path):
         np.testing.assert_array_equal(PolicyController(exp).net(obs).numpy(), PolicyController(out).net(obs).numpy())
     with pytest.raises(FileNotFoundError, match="model_999.pt"):
         export_checkpoint(out, "model_999.pt", tmp_path / "none")
+
+
+def test_policy_from_another_stand_pose_is_refused(tmp_path):
+    """A policy trained at the SRDF pose (the default before 2026-12-13) is refused, not misread."""
+    import shutil
+    from pathlib import Path
+
+    src = Path(__file__).resolve().parents[1] / "assets" / "policies" / "baseline"
+    for f in ("policy.json", "policy.pt"):
+        shutil.copy(src / f, tmp_path / f)
+    PolicyController(tmp_path)  # the shipped one loads
+    meta = json.loads((tmp_path / "policy.json").read_text())
+    meta["default_joint_pos"] = go2.srdf_standing_joint_pos().tolist()
+    (tmp_path / "policy.json").write_text(json.dumps(meta))
+    with pytest.raises(PolicyLoadError, match="another stand pose"):
+        PolicyController(tmp_path)
