@@ -18,7 +18,7 @@ from smoothturn.controllers.mpc import (
     condense_batch,
 )
 from smoothturn.controllers.mpc.reference import TwistReference
-from smoothturn.controllers.mpc.srb import GRAVITY
+from smoothturn.controllers.mpc.srb import FORCE_DECIMALS, GRAVITY
 from smoothturn.sim import Randomization, SimConfig, Simulation
 
 
@@ -112,6 +112,38 @@ def test_batched_condensing_equals_casadi(ref_ctrl):
         np.testing.assert_allclose(g[b], gc, rtol=1e-10, atol=1e-12 * np.abs(gc).max())
 
 
+#: One step of the grid the MPC rounds its forces to [N] (+ float slack): solutions may sit one step apart.
+GRID = 10.0 ** -FORCE_DECIMALS + 1e-9
+
+
+def _offset_copy(a, offset=1):
+    """``a``'s values in fresh memory ``offset`` float64s past a fresh allocation's start."""
+    buf = np.empty(a.size + offset, dtype=a.dtype)
+    out = buf[offset:].reshape(a.shape)
+    out[...] = a
+    return out
+
+
+def test_qp_forces_do_not_depend_on_where_the_data_sit_in_memory(ref_ctrl):
+    """The same QPs, solved from copies at other addresses and after other allocations, give
+    bit-identical forces on the FORCE_DECIMALS grid (proxsuite's raw solutions differ by up to
+    ~1e-9 N with the memory layout: docs/eval.md), so a Ray worker and a local one agree."""
+    cfg = ref_ctrl.cfg.mpc
+    B = 8
+    probs = _random_problems(np.random.default_rng(7), B, cfg.horizon)
+    first = BatchedConvexMPC(ref_ctrl.mass, ref_ctrl.inertia_b, cfg)
+    first.resize(B)
+    Fa, oka = first.solve(*probs)
+    junk = [np.empty(k) for k in range(1, 400, 7)]
+    second = BatchedConvexMPC(ref_ctrl.mass, ref_ctrl.inertia_b, cfg)
+    second.resize(B)
+    Fb, okb = second.solve(*[_offset_copy(p) for p in probs])
+    assert np.array_equal(oka, okb) and oka.sum() >= B // 2 and len(junk)
+    assert np.array_equal(Fa, Fb)
+    np.testing.assert_array_equal(Fa[oka], np.round(Fa[oka], FORCE_DECIMALS))  # failed envs: fallback forces
+    assert np.abs(Fa[oka]).max() > 1.0  # real forces, not zeros
+
+
 def test_batched_qp_matches_single_qp_and_is_independent_per_env(ref_ctrl):
     """Same QPs solved in one batch, one by one, and by the box-constrained one-env solver agree to
     solver tolerance; a non-finite env falls back alone."""
@@ -128,7 +160,7 @@ def test_batched_qp_matches_single_qp_and_is_independent_per_env(ref_ctrl):
     for b in range(B):
         f1, ok1 = single.solve(x0[b:b + 1], xref[b:b + 1], r[b:b + 1], yaw[b:b + 1], contacts[b:b + 1])
         single.reset()
-        np.testing.assert_allclose(F[b], f1[0], atol=1e-9)
+        np.testing.assert_allclose(F[b], f1[0], atol=GRID)
         f2, ok2 = one.solve(x0[b], xref[b], r[b], yaw[b], contacts[b])
         one.reset()
         assert ok2
@@ -140,7 +172,7 @@ def test_batched_qp_matches_single_qp_and_is_independent_per_env(ref_ctrl):
     F2, ok2 = batch.solve(x0_bad, xref, r, yaw, contacts)
     assert not ok2[2] and ok2[np.arange(B) != 2].all()
     assert batch.fail_count[2] == 1 and batch.fail_count.sum() == 1 and batch.fallback_static_count[2] == 1
-    np.testing.assert_allclose(np.delete(F2, 2, 0), np.delete(F, 2, 0), atol=1e-9)
+    np.testing.assert_allclose(np.delete(F2, 2, 0), np.delete(F, 2, 0), atol=GRID)
     assert np.isfinite(F2[2]).all() and F2[2, 0, :, 2].sum() > 0.5 * batch.mass * GRAVITY
 
 

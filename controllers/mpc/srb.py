@@ -46,8 +46,11 @@ import numpy as np
 import proxsuite
 
 GRAVITY = 9.81
-#: Decimals [N] the stance forces of every solved QP are rounded to (see BatchedConvexMPC.solve).
-FORCE_DECIMALS = 6
+#: Decimals [N] the stance forces of every solved QP are rounded to (see BatchedConvexMPC.solve): 1 mN, the
+#: solver's own accuracy (``MPCConfig.eps_abs``). proxsuite's dense solver returns solutions that differ by up to
+#: ~7e-10 N for the same QP at another memory address (mean 4e-11 N per QP on 996 recorded 90ccw push-1.0 QPs);
+#: a 1 µN grid still let ~0.009 rounding-boundary crossings per episode through (docs/eval.md), 1 mN ~1e-5.
+FORCE_DECIMALS = 3
 NX, NU = 13, 12
 
 
@@ -524,8 +527,8 @@ class BatchedConvexMPC:
             failed = []
             solved_status = proxsuite.proxqp.QPSolverOutput.PROXQP_SOLVED
             for e, (x, st) in zip(todo, solved):
-                # 1 µN grid: proxsuite's dense solver returns bit-different solutions for bit-identical
-                # inputs (~1e-16, depending on its allocations; docs/eval.md), and the closed loop would
+                # 1 mN grid: proxsuite's dense solver returns bit-different solutions for bit-identical
+                # inputs (up to ~1e-9 N, depending on memory addresses; docs/eval.md), and the closed loop would
                 # amplify them; rounded, the same inputs give the same forces in any process.
                 x = np.round(x, FORCE_DECIMALS)
                 status[e] = "PROXQP_SOLVED" if st == solved_status else str(st).split(".")[-1]
