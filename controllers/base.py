@@ -81,6 +81,12 @@ class Controller(ABC):
         """Counters to store in that env's episode record (e.g. QP fallbacks); default none."""
         return {}
 
+    def fingerprint(self) -> str | None:
+        """What the controller's behaviour depends on beyond its spec (a policy file's hash, a
+        configuration's), or None. The evaluation puts it in every cell's key, so a resumed
+        ``--out`` never reuses the cells of another policy or configuration under the same name."""
+        return None
+
 
 class Stand(Controller):
     """PD to the default standing pose at ``go2.STAND_KP``/``STAND_KD``: stays up, never moves."""
@@ -171,3 +177,14 @@ def _instantiate(obj, arg, spec) -> Controller:
     if not isinstance(ctrl, Controller):
         raise TypeError(f"--controller {spec!r} did not produce a smoothturn Controller (got {type(ctrl).__name__})")
     return ctrl
+
+
+def config_fingerprint(*parts) -> str:
+    """sha256 (16 hex digits) of ``parts`` (dataclasses as their fields, the rest as JSON or ``repr``):
+    a :meth:`Controller.fingerprint` for controllers whose behaviour is their configuration."""
+    import hashlib
+    import json
+    from dataclasses import asdict, is_dataclass
+
+    blob = json.dumps([asdict(p) if is_dataclass(p) else p for p in parts], sort_keys=True, default=repr)
+    return hashlib.sha256(blob.encode()).hexdigest()[:16]

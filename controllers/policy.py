@@ -80,6 +80,8 @@ class PolicyController(Controller):
             self.net = torch.jit.load(str(pt), map_location="cpu").eval()
         except Exception as exc:  # noqa: BLE001 - torch raises many kinds
             raise PolicyLoadError(f"{pt}: cannot load TorchScript policy ({exc})") from None
+        import hashlib
+        self._fingerprint = hashlib.sha256(pt.read_bytes() + meta_path.read_bytes()).hexdigest()[:16]
         self.meta = meta
         self.path = path
         self.name = name
@@ -90,6 +92,10 @@ class PolicyController(Controller):
         self._torch = torch
         self._last_action = np.zeros((0, 12))
         self._last_contact = np.zeros((0, 4), dtype=bool)
+
+    def fingerprint(self) -> str:
+        """sha256 (16 hex digits) of the policy file and the ``policy.json`` loaded."""
+        return self._fingerprint
 
     def _ensure(self, B: int) -> None:
         if self._last_action.shape[0] != B:

@@ -455,12 +455,16 @@ def _controller_key(c) -> str:
 
 
 def cell_key(controller, track: Track, thresholds: Thresholds, episodes: int, seed: int, time_limit: float,
-             sim_config: SimConfig, randomization: Randomization, perturbation: Perturbation | None = None) -> dict:
+             sim_config: SimConfig, randomization: Randomization, perturbation: Perturbation | None = None,
+             fingerprint: str | None = None) -> dict:
     """Everything a cell's numbers depend on; a finished cell is reused only when this matches exactly.
-    A neutral perturbation (level 0, or 1 for scales) is the plain cell and has its key."""
+    A neutral perturbation (level 0, or 1 for scales) is the plain cell and has its key.
+    ``fingerprint``: the controller's :meth:`~smoothturn.controllers.base.Controller.fingerprint` (a
+    policy file's hash), so a retrained policy under the same name never reuses the old cells."""
     p = perturbation if perturbation is not None and not perturbation.neutral else None
     rand = p.randomization(randomization) if p else randomization
-    return {"format": CELL_FORMAT, "controller": _controller_key(controller), "track": track.to_json_dict(),
+    fp = {"controller_fingerprint": fingerprint} if fingerprint is not None else {}
+    return {"format": CELL_FORMAT, "controller": _controller_key(controller), **fp, "track": track.to_json_dict(),
             "thresholds": thresholds_dict(thresholds), "episodes": int(episodes), "seed": int(seed),
             "time_limit": float(time_limit), "sim": asdict(replace(sim_config, decimation=0, nthread=0)),
             "randomization": _jsonable(asdict(rand)), **({"perturb": p.to_json()} if p else {})}
@@ -669,7 +673,9 @@ def evaluate(controllers=None, tracks=None, thresholds=None, episodes: int | Non
     todo = []  # (plan index, key, cell dir) of the cells to run
     slots: list[CellResult | None] = [None] * len(plan)
     for n, (th, c, t, p) in enumerate(plan):
-        key = cell_key(c, t, th, n_episodes[_controller_key(c)], seed, limits[t.name], sim_config, rand, p)
+        ck = _controller_key(c)
+        key = cell_key(c, t, th, n_episodes[ck], seed, limits[t.name], sim_config, rand, p,
+                       getattr(probes[ck], "fingerprint", lambda: None)())
         cell_dir = out / "cells" / _cell_dirname(key) if out is not None else None
         cell = _load_cell(cell_dir, key) if cell_dir is not None else None
         if cell is None:

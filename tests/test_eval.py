@@ -487,3 +487,28 @@ def test_each_track_runs_at_its_own_time_limit_unless_one_is_given(tmp_path):
     assert res.config["time_limit"] == {"a": 0.3, "b": 0.5} and "per track: a 0.3 s, b 0.5 s" in res.table()
     res = evaluate(["stand"], [str(a), str(b)], [TH], time_limit=0.2, **kw)
     assert [r["time_limit"] for r in res.runs] == [0.2, 0.2] and res.config["time_limit"] == 0.2
+
+
+def test_a_retrained_policy_under_the_same_name_does_not_reuse_old_cells(tmp_path):
+    """The cell key holds the policy file's hash: rerunning an --out folder after the policy directory
+    changed (a new export) computes the cells again; unchanged, it reuses them."""
+    import shutil
+
+    import torch
+
+    from smoothturn.controllers.policy import ASSETS, PolicyController
+
+    pdir = tmp_path / "policy"
+    shutil.copytree(ASSETS / "smoothturn", pdir, ignore=shutil.ignore_patterns("checkpoint.pt"))
+    kw = dict(episodes=2, time_limit=0.3, out_dir=tmp_path / "out", **FAST)
+    first = evaluate([f"smoothturn:{pdir}"], ["60cw"], [TH], **kw).cells[0]
+    assert not first.resumed
+    assert evaluate([f"smoothturn:{pdir}"], ["60cw"], [TH], **kw).cells[0].resumed
+    net = torch.jit.load(str(pdir / "policy.pt"))
+    with torch.no_grad():
+        next(net.parameters()).add_(0.01)
+    torch.jit.save(net, str(pdir / "policy.pt"))
+    again = evaluate([f"smoothturn:{pdir}"], ["60cw"], [TH], **kw).cells[0]
+    assert not again.resumed
+    assert len(list((tmp_path / "out" / "cells").iterdir())) == 2
+    assert PolicyController(pdir).fingerprint() != PolicyController(ASSETS / "smoothturn").fingerprint()

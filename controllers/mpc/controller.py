@@ -42,7 +42,7 @@ from smoothturn.planners import LookaheadPlanner, Reference
 from smoothturn.sim import MotorCommand, RobotState
 from smoothturn.task import wrap_to_pi
 
-from ..base import Commands, Controller
+from ..base import Commands, Controller, config_fingerprint
 from .gait import GaitConfig, GaitScheduler
 from .kinematics import LegKinematics
 from .srb import BatchedConvexMPC, MPCConfig
@@ -251,6 +251,11 @@ class MPCController(Controller):
         for e in ids:
             self.planners[int(e)] = planner
             self.holding[int(e)] = False
+
+    def fingerprint(self) -> str:
+        """Hash of the MPC's configuration and mode (the code's own version is not part of it)."""
+        planner = type(self._shared_planner).__name__ if self._shared_planner is not None else None
+        return config_fingerprint(self.cfg, self.stop_and_go, planner)
 
     def episode_events(self, env_id: int = 0) -> dict:
         e = int(env_id)

@@ -36,7 +36,7 @@ from smoothturn import go2
 from smoothturn.sim import MotorCommand, RobotState
 from smoothturn.task import wrap_to_pi
 
-from ..base import Commands, Controller
+from ..base import Commands, Controller, config_fingerprint
 from .controller import MPCControllerConfig, make_planner, mpc_inertia, rpy_from_matrix
 from .gait import GaitScheduler
 from .srb import ConvexMPC
@@ -108,6 +108,11 @@ class UnbatchedMPCController(Controller):
     def set_planner(self, planner) -> None:
         """Use any object with ``sample_horizon(t0, dt, steps)`` (and optionally ``update``)."""
         self._planner = planner
+
+    def fingerprint(self) -> str:
+        """Hash of the MPC's configuration and mode (the code's own version is not part of it)."""
+        planner = type(self._planner).__name__ if self._planner is not None else None
+        return config_fingerprint(self.cfg, self.stop_and_go, planner)
 
     def episode_events(self, env_id: int = 0) -> dict:
         c = dict(self._counters)
