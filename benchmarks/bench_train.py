@@ -3,6 +3,10 @@ observation/reward (env), policy inference and PPO update, beside the raw ``mujo
 physics rate of the same envs in the same run.
 
     python benchmarks/bench_train.py [--envs 1024] [--iterations 3] [--epochs 3] [--steps 24]
+        [--hidden 256,128,64] [--symmetry] [--reference-hidden 512,256,128]
+
+With ``--reference-hidden`` the same measurement runs again with those actor/critic widths, in the
+same process, and the samples/s ratio is printed (the shipped SmoothTurn config against ABS's MLP).
 """
 from __future__ import annotations
 
@@ -28,9 +32,26 @@ def main() -> None:
     ap.add_argument("--mini-batches", type=int, default=4)
     ap.add_argument("--steps", type=int, default=24)
     ap.add_argument("--task", default="smoothturn")
+    ap.add_argument("--hidden", default="512,256,128", help="actor and critic hidden widths")
+    ap.add_argument("--symmetry", action="store_true", help="mirror augmentation (doubles the update batch)")
+    ap.add_argument("--reference-hidden", default=None, help="also measure these widths and print the ratio")
     args = ap.parse_args()
+    rate = measure(args, _dims(args.hidden))
+    if args.reference_hidden:
+        ref = measure(args, _dims(args.reference_hidden))
+        print(f"hidden {args.hidden} against {args.reference_hidden}: {rate:.0f} / {ref:.0f} samples/s = "
+              f"{rate / ref:.2f}x")
+
+
+def _dims(text: str) -> tuple[int, ...]:
+    return tuple(int(x) for x in text.split(","))
+
+
+def measure(args, hidden: tuple[int, ...]) -> float:
+    """Run ``args.iterations`` PPO iterations with ``hidden`` widths; print the split; return samples/s."""
     env = NavEnv(EnvConfig.for_task(args.task, num_envs=args.envs, sim=SimConfig(nthread=0)))
-    ppo = PPOConfig(num_steps_per_env=args.steps, num_learning_epochs=args.epochs, num_mini_batches=args.mini_batches)
+    ppo = PPOConfig(num_steps_per_env=args.steps, num_learning_epochs=args.epochs, num_mini_batches=args.mini_batches,
+                    hidden_dims=hidden, symmetry=args.symmetry)
     runner = make_runner(env, ppo, Path(tempfile.mkdtemp(prefix="bench_train_")))
     alg = runner.alg
     alg.train_mode()
@@ -72,12 +93,14 @@ def main() -> None:
         state = out_s[:, -1].copy()
     raw = n_raw * args.envs / (time.perf_counter() - t0)
     print(f"task {args.task}, envs {args.envs}, steps/iter {args.steps}, epochs {args.epochs}, "
-          f"mini-batches {args.mini_batches}, torch threads {torch.get_num_threads()}, physics threads {sim.nthread}")
+          f"mini-batches {args.mini_batches}, hidden {list(hidden)}, symmetry {args.symmetry}, "
+          f"torch threads {torch.get_num_threads()}, physics threads {sim.nthread}")
     print(f"training       : {samples / wall:8.0f} samples/s over {args.iterations} iterations ({wall:.1f} s)")
     for k, v in tot.items():
         print(f"  {k:<13}: {v / wall * 100:5.1f} %  ({v:.1f} s)")
     print(f"raw rollout    : {raw:8.0f} policy steps/s (same envs, physics only)")
     print(f"training / raw : {samples / wall / raw:.3f}")
+    return samples / wall
 
 
 if __name__ == "__main__":
