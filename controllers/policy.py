@@ -9,6 +9,8 @@ smoothturn:path/to/dir`` loads another one.
 """
 from __future__ import annotations
 
+import hashlib
+import io
 import json
 from pathlib import Path
 
@@ -76,12 +78,12 @@ class PolicyController(Controller):
                 "or use the smoothturn version it was trained with")
         if expected_task is not None and meta.get("task") != expected_task:
             raise PolicyLoadError(f"{meta_path}: a {meta.get('task')!r} policy, expected {expected_task!r}")
+        blob = pt.read_bytes()  # read once: loaded and hashed (fingerprint)
         try:
-            self.net = torch.jit.load(str(pt), map_location="cpu").eval()
+            self.net = torch.jit.load(io.BytesIO(blob), map_location="cpu").eval()
         except Exception as exc:  # noqa: BLE001 - torch raises many kinds
             raise PolicyLoadError(f"{pt}: cannot load TorchScript policy ({exc})") from None
-        import hashlib
-        self._fingerprint = hashlib.sha256(pt.read_bytes() + meta_path.read_bytes()).hexdigest()[:16]
+        self._fingerprint = hashlib.sha256(blob + meta_path.read_bytes()).hexdigest()[:16]
         self.meta = meta
         self.path = path
         self.name = name

@@ -422,9 +422,10 @@ def test_export_checkpoint_matches_the_runs_own_export(tmp_path):
 def test_policy_from_another_stand_pose_is_refused(tmp_path):
     """A policy trained at the SRDF pose (the default before 2026-12-13) is refused, not misread."""
     import shutil
-    from pathlib import Path
 
-    src = Path(__file__).resolve().parents[1] / "assets" / "policies" / "baseline"
+    from smoothturn.controllers.policy import ASSETS
+
+    src = ASSETS / "baseline"
     for f in ("policy.json", "policy.pt"):
         shutil.copy(src / f, tmp_path / f)
     PolicyController(tmp_path)  # the shipped one loads
