@@ -7,7 +7,7 @@
     python benchmarks/bench_mpc.py --variant '{"v_max": 2.0}' --eval-track 60cw --eval-episodes 8
                                                   # a config variant through the eval (issue #11)
 
-``--variant JSON``: ``MPCControllerConfig`` fields to override (``"mpc"``/``"gait"``: dicts of
+``--variant JSON``: ``MPCControllerConfig`` fields to override (``"mpc"``/``"gait"``/``"swing"``: dicts of
 ``MPCConfig``/``GaitConfig`` fields), evaluated in this process with ``evaluate`` (one core) on
 ``--eval-track`` (repeatable; default the paper tracks) at ``--eval-threshold`` (default
 0.2,30,0.5,60), ``--eval-episodes`` per cell (seed 0, each track's default time limit);
@@ -133,11 +133,13 @@ def bench_variant(overrides: dict, tracks, threshold: str, episodes: int, stop: 
     from dataclasses import replace
 
     from smoothturn.controllers.mpc import GaitConfig, MPCConfig, MPCController, MPCControllerConfig
+    from smoothturn.controllers.mpc.swing import SwingConfig
     from smoothturn.eval.runner import evaluate
 
     ov = dict(overrides)
-    mpc_ov, gait_ov = ov.pop("mpc", {}), ov.pop("gait", {})
-    cfg = MPCControllerConfig(**ov, mpc=replace(MPCConfig(), **mpc_ov), gait=replace(GaitConfig(), **gait_ov))
+    mpc_ov, gait_ov, swing_ov = ov.pop("mpc", {}), ov.pop("gait", {}), ov.pop("swing", {})
+    cfg = MPCControllerConfig(**ov, mpc=replace(MPCConfig(), **mpc_ov), gait=replace(GaitConfig(), **gait_ov),
+                              swing=replace(SwingConfig(), **swing_ov))
     t0 = time.time()
     res = evaluate([MPCController(cfg, stop_and_go=stop)], tracks=list(tracks), thresholds=[threshold],
                    episodes=episodes, jobs=1, progress=False, plots=False)

@@ -71,9 +71,11 @@ class MPCControllerConfig:
     #: 1.6 on none of 4 × 32 (docs/benchmarks.md).
     #: issue #11: v 1.8 / a 2.5 with corners as at v 1.6 (corner_v_max), yaw 1.5 / 4 and the
     #: speed × yaw-rate bound below; v 2.0 / a 3.0 fell on ~3 % of the paper-track episodes, all on
-    #: floors of μ 0.60–0.66 (docs/benchmarks.md)
+    #: floors of μ 0.60–0.66 (docs/benchmarks.md). 2026-12-13: a 2.0 (was 2.5) with C 1.35 (was 1.5):
+    #: on 20 random 6-goal tracks (320 episodes) FR 0.9 % against 3.4 %, 0.2–0.6 s slower on the
+    #: paper tracks (docs/benchmarks.md, "Safer on random tracks")
     v_max: float = 1.8  #: planner planar speed limit [m/s]
-    a_max: float = 2.5  #: planner planar acceleration limit [m/s²]
+    a_max: float = 2.0  #: planner planar acceleration limit [m/s²]
     yaw_rate_max: float = 1.5  #: planner yaw rate limit [rad/s]
     yaw_acc_max: float = 4.0  #: planner yaw acceleration limit [rad/s²]
     #: planner corner speed ``v_max cos(turn/2)^corner_exponent`` at a goal (PlannerConfig)
@@ -89,8 +91,8 @@ class MPCControllerConfig:
     #: replan a missed goal to a stop this long after its planned pass time [s] (PlannerConfig.miss_grace)
     miss_grace: float = 0.15
     #: planner bound on planar speed × |yaw rate| [m·rad/s²] (PlannerConfig.turn_speed_product):
-    #: on constant-twist arcs the trot held v·ω of only ~1.1–1.6 (docs/benchmarks.md)
-    turn_speed_product: float = 1.5
+    #: on constant-twist arcs the trot held v·ω of only ~1.1–1.6 (docs/benchmarks.md); 1.35 with a_max 2.0
+    turn_speed_product: float = 1.35
     #: pass the last goal moving, at rest this far beyond it [m] (PlannerConfig.run_out; mpc only).
     #: 0.4 m gained nothing on the zigzags and fell once in 8 90ccw episodes at (0.1 m, 5°)
     run_out: float = 0.0
