@@ -50,7 +50,7 @@ Turning while moving (``turn_speed_product`` C)
     Each segment is sampled (33 points); where ``planar speed · |yaw rate|`` exceeds C it is
     stretched in time (ruckig ``minimum_duration``, up to four times), which slows both. With
     ``v_turn`` above the reference keeps ``|v| |ω| ≤ C`` within 2–3 %. Limit: it also slows long
-    segments with large heading changes (150zigzag, MPC defaults: 8.84 s planned at C = 1.5
+    segments with large heading changes (150zigzag, the MPC limits of issue #11: 8.84 s planned at C = 1.5
     against 7.02 s without), because the synchronized yaw turns over the whole segment rather
     than at low speed near the corner.
 
