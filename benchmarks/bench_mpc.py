@@ -8,7 +8,7 @@
                                                   # a config variant through the eval (issue #11)
 
 ``--variant JSON``: ``MPCControllerConfig`` fields to override (``"mpc"``/``"gait"``/``"swing"``: dicts of
-``MPCConfig``/``GaitConfig`` fields), evaluated in this process with ``evaluate`` (one core) on
+``MPCConfig``/``GaitConfig``/``SwingConfig`` fields), evaluated in this process with ``evaluate`` (one core) on
 ``--eval-track`` (repeatable; default the paper tracks) at ``--eval-threshold`` (default
 0.2,30,0.5,60), ``--eval-episodes`` per cell (seed 0, each track's default time limit);
 ``--stop`` for the stop-and-go planner. Prints SR / FR / mean time per cell and over all cells
