@@ -6,6 +6,7 @@
     python benchmarks/bench_mpc.py --straight 4   # + a 20 m straight track through the eval
     python benchmarks/bench_mpc.py --variant '{"v_max": 2.0}' --eval-track 60cw --eval-episodes 8
                                                   # a config variant through the eval (issue #11)
+    python benchmarks/bench_mpc.py --plan-bounds  # planned track durations under wider limits (issue #11)
 
 ``--variant JSON``: ``MPCControllerConfig`` fields to override (``"mpc"``/``"gait"``/``"swing"``: dicts of
 ``MPCConfig``/``GaitConfig``/``SwingConfig`` fields), evaluated in this process with ``evaluate`` (one core) on
@@ -13,6 +14,13 @@
 0.2,30,0.5,60), ``--eval-episodes`` per cell (seed 0, each track's default time limit);
 ``--stop`` for the stop-and-go planner. Prints SR / FR / mean time per cell and over all cells
 (the variant tables of docs/benchmarks.md).
+
+``--plan-bounds``: the planner alone (no simulation): the duration of the reference that ``mpc``'s planner
+plans from rest through each paper track, with the shipped limits and with wider ones (speed, acceleration,
+yaw rate, the speed × yaw-rate bound C and the corner-speed scale raised together), beside issue #11's
+5.5-s bar. The evaluation's time is the plan's minus the early credit of the direct switch (the shipped
+plans are 0.3–0.8 s longer than the measured means at (0.2 m, 30°)(0.5 m, 60°)), so a limit set whose plan
+is well above the bar cannot meet it however well the robot tracks it.
 
 ``--batch``: the batched ``mpc`` at B = 1, 16, 64, 256 envs (one ``EpisodeBatch`` of 60cw episodes,
 ``--batch-seconds`` simulated seconds, one core: one physics thread, one QP thread, as in the
@@ -157,6 +165,42 @@ def bench_variant(overrides: dict, tracks, threshold: str, episodes: int, stop: 
     return {"variant": overrides, "cells": rows, "sr": 100 * ok / n, "fr": 100 * fell / n}
 
 
+#: limit sets of ``--plan-bounds``: (label, MPCControllerConfig overrides)
+PLAN_BOUND_VARIANTS = (
+    ("shipped", {}),
+    ("no speed × yaw-rate bound", {"turn_speed_product": math.inf}),
+    ("v 2.0, a 3, yaw 3 / 8, C 3, corners 2.0", {"v_max": 2.0, "a_max": 3.0, "corner_v_max": 2.0,
+                                                 "turn_speed_product": 3.0, "yaw_rate_max": 3.0, "yaw_acc_max": 8.0}),
+    ("v 2.5, a 4, yaw 3 / 12, no C, corners 2.5", {"v_max": 2.5, "a_max": 4.0, "corner_v_max": 2.5,
+                                                   "turn_speed_product": math.inf, "yaw_rate_max": 3.0,
+                                                   "yaw_acc_max": 12.0}),
+    ("v 3.0, a 5, yaw 4 / 16, no C, corners 3.0", {"v_max": 3.0, "a_max": 5.0, "corner_v_max": 3.0,
+                                                   "turn_speed_product": math.inf, "yaw_rate_max": 4.0,
+                                                   "yaw_acc_max": 16.0}),
+)
+
+
+def bench_plan_bounds(bar: float = 5.5) -> dict:
+    """Planned durations [s] per paper track for each of :data:`PLAN_BOUND_VARIANTS` (module docstring)."""
+    from dataclasses import replace
+
+    from smoothturn.controllers.mpc.controller import make_planner
+    from smoothturn.planners.ruckig_planner import plan_through_goals
+    from smoothturn.tracks import PAPER_TRACKS, paper_track
+
+    out = {}
+    print(f"planned duration from rest [s], {' / '.join(PAPER_TRACKS)} (issue #11's bar: {bar} s measured)")
+    for label, over in PLAN_BOUND_VARIANTS:
+        pc = make_planner(replace(MPCControllerConfig(), **over)).config
+        times = []
+        for name in PAPER_TRACKS:
+            tr = paper_track(name)
+            times.append(plan_through_goals(np.r_[tr.start_w, 0.0, 0.0, 0.0], tr.goals_w, pc).duration)
+        out[label] = times
+        print(f"  {label:44s} " + " / ".join(f"{t:.2f}" for t in times))
+    return out
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--batch", action="store_true", help="cost per env-second vs batch size (and nothing else)")
@@ -172,8 +216,15 @@ def main(argv=None) -> int:
     ap.add_argument("--eval-threshold", default="0.2,30,0.5,60", help="thresholds for --variant")
     ap.add_argument("--eval-episodes", type=int, default=8, help="episodes per cell for --variant")
     ap.add_argument("--stop", action="store_true", help="--variant with the stop-and-go planner (mpc-stop)")
+    ap.add_argument("--plan-bounds", action="store_true", help="planned paper-track durations under wider "
+                    "limits (and nothing else); see the module docstring")
     args = ap.parse_args(argv)
     out = {}
+    if args.plan_bounds:
+        out["plan_bounds"] = bench_plan_bounds()
+        if args.json:
+            print(json.dumps(out))
+        return 0
     if args.variant is not None:
         from smoothturn.tracks import PAPER_TRACKS
 
