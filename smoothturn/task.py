@@ -324,6 +324,15 @@ class SamplerConfig:
     easy_length: tuple[float, float] = (1.5, 2.0)
     hard_turn: tuple[float, float] = (-math.pi, math.pi)
     hard_length: tuple[float, float] = (0.0, 4.5)
+    #: Ours, off by default (the paper's sampler): the probability, times c, that a goal is a sharp
+    #: reversal, its turn |Δθ| ~ U[reversal_turn_min, π] (either side) and its leg ~ U[0, reversal_length_max];
+    #: U(0, 4.5 m) legs and U[−π, π] turns make a turn on the spot (|Δθ| > 170°, leg < 0.5 m) ~0.6 % of goals.
+    reversal_prob: float = 0.0
+    reversal_turn_min: float = 5.0 * math.pi / 6.0  #: [rad]
+    reversal_length_max: float = 1.0  #: [m]
+    #: Ours, off by default: the probability, times c, that a goal's heading is drawn from U[−π, π] instead
+    #: of along its leg (the goal is placed as usual; the next goal's pre-step follows the drawn heading).
+    free_yaw_prob: float = 0.0
 
 
 class GoalSampler:
@@ -353,13 +362,25 @@ class GoalSampler:
         t_lo, t_hi, l_lo, l_hi = (np.broadcast_to(r, (b,))[:, None] for r in self.ranges(c))
         turns = rng.uniform(t_lo, t_hi, size=(b, num_goals))
         lengths = rng.uniform(l_lo, l_hi, size=(b, num_goals))
+        cfg = self.cfg
+        c_b = np.broadcast_to(np.clip(np.asarray(c, dtype=float), 0.0, 1.0), (b,))[:, None]
+        # the options draw from rng only when on, so the paper's sampler keeps its exact random stream
+        if cfg.reversal_prob > 0.0:
+            rev = rng.random((b, num_goals)) < cfg.reversal_prob * c_b
+            side = np.where(rng.random((b, num_goals)) < 0.5, -1.0, 1.0)
+            turns = np.where(rev, side * rng.uniform(cfg.reversal_turn_min, math.pi, (b, num_goals)), turns)
+            lengths = np.where(rev, rng.uniform(0.0, cfg.reversal_length_max, (b, num_goals)), lengths)
+        free = None
+        if cfg.free_yaw_prob > 0.0:
+            free = rng.random((b, num_goals)) < cfg.free_yaw_prob * c_b
+            free_yaw = rng.uniform(-math.pi, math.pi, (b, num_goals))
         goals = np.empty((b, num_goals, 3))
         ref = start.copy()
         for i in range(num_goals):
             yaw = wrap_to_pi(ref[:, 2] + turns[:, i])
-            goals[:, i, 0] = ref[:, 0] + self.cfg.pre_step * np.cos(ref[:, 2]) + lengths[:, i] * np.cos(yaw)
-            goals[:, i, 1] = ref[:, 1] + self.cfg.pre_step * np.sin(ref[:, 2]) + lengths[:, i] * np.sin(yaw)
-            goals[:, i, 2] = yaw
+            goals[:, i, 0] = ref[:, 0] + cfg.pre_step * np.cos(ref[:, 2]) + lengths[:, i] * np.cos(yaw)
+            goals[:, i, 1] = ref[:, 1] + cfg.pre_step * np.sin(ref[:, 2]) + lengths[:, i] * np.sin(yaw)
+            goals[:, i, 2] = yaw if free is None else np.where(free[:, i], free_yaw[:, i], yaw)
             ref = goals[:, i]
         return goals
 

@@ -1,6 +1,7 @@
 """RL side: observation layout, reward terms, training smoke run, resume, export/load round trip."""
 import json
 import math
+from pathlib import Path
 from types import SimpleNamespace
 
 import numpy as np
@@ -257,6 +258,17 @@ def test_train_resume_export_roundtrip(tmp_path):
     (out / "policy.json").write_text(json.dumps(meta))
     with pytest.raises(PolicyLoadError, match="observation layout"):
         PolicyController(out)
+
+
+def test_resume_accepts_settings_added_later_at_their_defaults():
+    """A checkpoint saved before a nested setting existed resumes while the setting is at its default."""
+    from smoothturn.rl.train import _check_same_config
+    now = EnvConfig.for_task("smoothturn").to_dict()
+    saved = dict(now, sampler={k: v for k, v in now["sampler"].items() if k not in ("reversal_prob", "free_yaw_prob")})
+    _check_same_config(saved, now, Path("ckpt"))
+    changed = EnvConfig.from_dict({"sampler": {"reversal_prob": 0.1}}).to_dict()
+    with pytest.raises(ValueError, match="sampler"):
+        _check_same_config(saved, changed, Path("ckpt"))
 
 
 def test_resume_without_checkpoint_is_clear(tmp_path):

@@ -302,6 +302,60 @@ def test_sampler_per_env_progress():
     assert np.abs(dth[c == 1]).max() > 0.5
 
 
+def test_sampler_options_off_keep_the_papers_stream():
+    """With the options at their defaults the sampler draws exactly what it drew before they existed:
+    turns then lengths, one uniform each per goal (the reference below builds that by hand)."""
+    rng = np.random.default_rng(7)
+    start = np.zeros((8, 3))
+    goals = GoalSampler().sample(rng, start, 3, c=1.0)
+    ref_rng = np.random.default_rng(7)
+    turns = ref_rng.uniform(-np.pi, np.pi, size=(8, 3))
+    lengths = ref_rng.uniform(0.0, 4.5, size=(8, 3))
+    dth, ell = _relative(goals, start)
+    np.testing.assert_allclose(dth, wrap_to_pi(turns), atol=1e-9)
+    np.testing.assert_allclose(ell, lengths, atol=1e-9)
+
+
+def test_sampler_reversal_option():
+    cfg = SamplerConfig(reversal_prob=1.0)
+    rng = np.random.default_rng(8)
+    goals = GoalSampler(cfg).sample(rng, np.zeros((256, 3)), 3, c=1.0)
+    dth, ell = _relative(goals, np.zeros((256, 3)))
+    assert np.all(np.abs(dth) >= cfg.reversal_turn_min - 1e-9)
+    assert np.all((ell >= -1e-9) & (ell <= cfg.reversal_length_max + 1e-9))
+    assert (dth > 0).mean() > 0.3 and (dth < 0).mean() > 0.3          # both sides
+    # scaled by the curriculum: none at c = 0 (the easy ranges: straight on, 1.5-2 m)
+    dth0, ell0 = _relative(GoalSampler(cfg).sample(rng, np.zeros((64, 3)), 2, c=0.0), np.zeros((64, 3)))
+    np.testing.assert_allclose(dth0, 0.0, atol=1e-12)
+    assert np.all(ell0 >= 1.5 - 1e-9)
+    # a fraction: about reversal_prob of the goals at c = 1
+    half = GoalSampler(SamplerConfig(reversal_prob=0.5)).sample(rng, np.zeros((2000, 3)), 1, c=1.0)
+    d_half, l_half = _relative(half, np.zeros((2000, 3)))
+    share = ((np.abs(d_half) >= 5 * np.pi / 6) & (l_half <= 1.0)).mean()
+    expected = 0.5 + 0.5 * (1 / 6) * (1.0 / 4.5)                       # the paper's draws land there too
+    assert abs(share - expected) < 0.04
+
+
+def test_sampler_free_yaw_option():
+    """Goals are placed along their legs as usual; their headings are drawn freely; the next goal is
+    placed from the drawn heading."""
+    rng = np.random.default_rng(9)
+    start = np.zeros((512, 3))
+    goals = GoalSampler(SamplerConfig(free_yaw_prob=1.0)).sample(rng, start, 2, c=1.0)
+    ref_rng = np.random.default_rng(9)
+    turns = ref_rng.uniform(-np.pi, np.pi, size=(512, 2))
+    lengths = ref_rng.uniform(0.0, 4.5, size=(512, 2))
+    leg0 = wrap_to_pi(turns[:, 0])
+    p0 = np.stack([0.5 + lengths[:, 0] * np.cos(leg0), lengths[:, 0] * np.sin(leg0)], -1)
+    np.testing.assert_allclose(goals[:, 0, :2], p0, atol=1e-9)
+    off = wrap_to_pi(goals[:, 0, 2] - leg0)
+    assert np.abs(off).max() > 2.5 and np.abs(off).mean() > 1.0       # headings no longer along the leg
+    leg1 = goals[:, 0, 2] + turns[:, 1]
+    h0 = np.stack([np.cos(goals[:, 0, 2]), np.sin(goals[:, 0, 2])], -1)
+    p1 = goals[:, 0, :2] + 0.5 * h0 + lengths[:, 1, None] * np.stack([np.cos(leg1), np.sin(leg1)], -1)
+    np.testing.assert_allclose(goals[:, 1, :2], p1, atol=1e-9)
+
+
 # ----------------------------------------------------------------------------- curriculum
 
 def test_curriculum_rises_falls_and_clamps():

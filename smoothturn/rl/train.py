@@ -390,6 +390,12 @@ def _check_same_config(saved: dict, now: dict, where: Path) -> None:
     """A resumed run keeps its configuration (only the seed moves on; the thread count is the
     machine's, not the run's: a run may resume with more or fewer ``--threads``)."""
     saved, now = (dict(d, sim={k: v for k, v in d.get("sim", {}).items() if k != "nthread"}) for d in (saved, now))
+    # a nested setting added after the run was saved counts as unchanged while it is at its default
+    defaults = EnvConfig.for_task(now.get("task", "smoothturn")).to_dict()
+    for k, v in now.items():
+        if isinstance(v, dict) and isinstance(saved.get(k), dict) and isinstance(defaults.get(k), dict):
+            added = {kk: vv for kk, vv in v.items() if kk not in saved[k] and defaults[k].get(kk) == vv}
+            saved[k] = {**added, **saved[k]}
     keys = sorted(k for k in set(saved) | set(now) if k != "seed" and saved.get(k) != now.get(k))
     if keys:
         raise ValueError(f"--resume: the configuration differs from {where}'s in {keys}; resume with the run's "
