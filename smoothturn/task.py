@@ -334,6 +334,15 @@ class SamplerConfig:
     #: of along its leg (the goal is placed as usual; the next goal's pre-step follows the drawn heading).
     free_yaw_prob: float = 0.0
 
+    def __post_init__(self):
+        for name in ("reversal_prob", "free_yaw_prob"):
+            if not 0.0 <= getattr(self, name) <= 1.0:
+                raise ValueError(f"SamplerConfig.{name} must be a probability in [0, 1], got {getattr(self, name)!r}")
+        if not 0.0 <= self.reversal_turn_min <= math.pi:
+            raise ValueError(f"SamplerConfig.reversal_turn_min must be in [0, pi] rad, got {self.reversal_turn_min!r}")
+        if not self.reversal_length_max >= 0.0:
+            raise ValueError(f"SamplerConfig.reversal_length_max must be >= 0 m, got {self.reversal_length_max!r}")
+
 
 class GoalSampler:
     """Samples goal sequences, each goal relative to the previous one (the first relative to the start pose)."""

@@ -336,6 +336,13 @@ def test_sampler_reversal_option():
     assert abs(share - expected) < 0.04
 
 
+@pytest.mark.parametrize("bad", [{"reversal_prob": 1.5}, {"free_yaw_prob": -0.1}, {"reversal_turn_min": 4.0},
+                                 {"reversal_length_max": -1.0}])
+def test_sampler_options_reject_bad_values(bad):
+    with pytest.raises(ValueError, match="SamplerConfig"):
+        SamplerConfig(**bad)
+
+
 def test_sampler_free_yaw_option():
     """Goals are placed along their legs as usual; their headings are drawn freely; the next goal is
     placed from the drawn heading."""
