@@ -6,7 +6,7 @@ step"); the paper's tracks turn by at most 150°. Each track has three goals: a 
 goal 2's heading (O = 0: straight on, ±90°: a lateral step). Two geometries for goal 2:
 
 - ``sampler`` (default): the paper's goal sampler's (``smoothturn.task.GoalSampler``): goal 2 lies
-  ``PRE_STEP`` (0.5 m) ahead of goal 1 along its heading and then L along goal 2's own heading, so
+  the sampler's pre-step (0.5 m) ahead of goal 1 along its heading and then L along goal 2's own heading, so
   with A near 180° it is 0.5 − L ahead: L < 0.5 m a turn on the spot just ahead, L > 0.5 m a U-turn
   back past goal 1. Goal 3 follows the same rule with L = 3 m. This is the class the policies train on.
 - ``ahead``: goal 2 lies L straight on from goal 1 and faces back the way the robot came (walk on,
@@ -33,7 +33,6 @@ from smoothturn.eval import evaluate
 from smoothturn.task import GoalSampler, SamplerConfig
 from smoothturn.tracks import Track
 
-PRE_STEP = 0.5  # the goal sampler's pre-step [m] (SamplerConfig.pre_step)
 LEGS = {"sampler": (0.0, 0.25, 0.5, 1.0, 2.0, 3.0), "ahead": (0.3, 0.5, 0.8, 1.2, 2.0)}  # L [m]
 TURNS = (170.0, 175.0, 180.0, -175.0, -170.0)  # heading change A at goal 2 [deg]
 OFFSETS = (0.0, 90.0, -90.0)  # direction of the leg after goal 2, from its heading [deg]
@@ -43,7 +42,7 @@ AWAY = 3.0  # the last leg [m]
 
 def _sampled(ref: np.ndarray, turn: float, leg: float) -> np.ndarray:
     """The goal the paper's sampler (GoalSampler at c = 1) places after ``ref`` for this turn [rad] and leg [m]."""
-    cfg = SamplerConfig(pre_step=PRE_STEP, hard_turn=(turn, turn), hard_length=(leg, leg))
+    cfg = SamplerConfig(hard_turn=(turn, turn), hard_length=(leg, leg))
     return GoalSampler(cfg).sample(np.random.default_rng(0), ref[None], 1, c=1.0)[0, 0]
 
 

@@ -372,8 +372,9 @@ class GoalSampler:
         turns = rng.uniform(t_lo, t_hi, size=(b, num_goals))
         lengths = rng.uniform(l_lo, l_hi, size=(b, num_goals))
         cfg = self.cfg
-        c_b = np.broadcast_to(np.clip(np.asarray(c, dtype=float), 0.0, 1.0), (b,))[:, None]
         # the options draw from rng only when on, so the paper's sampler keeps its exact random stream
+        if cfg.reversal_prob > 0.0 or cfg.free_yaw_prob > 0.0:
+            c_b = np.broadcast_to(np.clip(np.asarray(c, dtype=float), 0.0, 1.0), (b,))[:, None]
         if cfg.reversal_prob > 0.0:
             rev = rng.random((b, num_goals)) < cfg.reversal_prob * c_b
             side = np.where(rng.random((b, num_goals)) < 0.5, -1.0, 1.0)
