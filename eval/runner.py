@@ -652,7 +652,7 @@ def evaluate(controllers=None, tracks=None, thresholds=None, episodes: int | Non
         "episodes": n_episodes, "seed": int(seed),
         "time_limit": float(time_limit) if time_limit is not None else _one_or_per_track(limits),
         "sim": _jsonable(asdict(replace(sim_config, nthread=jobs))), "randomization": _jsonable(asdict(rand)),
-        "jobs": jobs, "smoothturn_version": __version__,
+        "jobs": jobs, "smoothturn_version": __version__, "packages": package_versions(),
         "lower_bound": {"v_max": go2.TOP_SPEED, "friction": max(rand.friction), "gravity": 9.81,
                         "method": "point mass, bang-bang from the initial-speed noise, turns ignored; "
                                   "see docs/eval.md"},
@@ -815,6 +815,24 @@ def _one_or_per_track(limits: dict[str, float]):
     """One number when every track has the same time limit, else ``{track: seconds}``."""
     values = set(limits.values())
     return values.pop() if len(values) == 1 else dict(limits)
+
+
+#: The installed packages whose versions the numbers can depend on (physics, kinematics, QP, planner,
+#: policies), recorded in ``results.json``'s ``config.packages``.
+NUMERIC_PACKAGES = ("mujoco", "numpy", "pin", "proxsuite", "casadi", "ruckig", "torch", "onnxruntime")
+
+
+def package_versions() -> dict[str, str | None]:
+    """``{distribution: installed version or None}`` for :data:`NUMERIC_PACKAGES`: two evaluations
+    with equal cell keys but different versions here may differ by floating-point chaos."""
+    from importlib.metadata import PackageNotFoundError, version
+    out = {}
+    for name in NUMERIC_PACKAGES:
+        try:
+            out[name] = version(name)
+        except PackageNotFoundError:
+            out[name] = None
+    return out
 
 
 def _prior_seconds_per_episode(ctrl: Controller, time_limit: float) -> float:

@@ -243,6 +243,10 @@ def test_cli_writes_all_outputs(tmp_path, eval_cli):
         raise AssertionError(f"non-JSON constant {c}")
     data = json.loads((out / "results.json").read_text(), parse_constant=no_constants)
     assert len(data["runs"]) == 2 and data["config"]["episodes"] == {"stand": 2, "limp": 2}
+    import mujoco
+    import numpy
+    assert data["config"]["packages"]["mujoco"] == mujoco.__version__  # provenance of the numbers
+    assert data["config"]["packages"]["numpy"] == numpy.__version__
     assert data["runs"][0]["thresholds"] == {"xy": 0.5, "yaw_deg": "inf", "xy_stop": 0.5, "yaw_stop_deg": "inf"}
     for r in data["runs"]:
         for k in ("success_rate", "fall_rate", "timeout_rate", "error_rate"):
