@@ -823,8 +823,8 @@ NUMERIC_PACKAGES = ("mujoco", "numpy", "pin", "proxsuite", "casadi", "ruckig", "
 
 
 def package_versions() -> dict[str, str | None]:
-    """``{distribution: installed version or None}`` for :data:`NUMERIC_PACKAGES`: two evaluations
-    with equal cell keys but different versions here may differ by floating-point chaos."""
+    """``{distribution: installed version or None}`` for :data:`NUMERIC_PACKAGES`, so that two
+    evaluations with equal cell keys can be checked for a change of versions before comparing them."""
     from importlib.metadata import PackageNotFoundError, version
     out = {}
     for name in NUMERIC_PACKAGES:
