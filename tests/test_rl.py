@@ -446,3 +446,40 @@ def test_policy_from_another_stand_pose_is_refused(tmp_path):
     (tmp_path / "policy.json").write_text(json.dumps(meta))
     with pytest.raises(PolicyLoadError, match="another stand pose"):
         PolicyController(tmp_path)
+
+
+def test_config_base_lays_a_candidate_over_the_shipped_config(tmp_path):
+    """A config with ``base = FILE`` is that file with its own keys laid over, table by table; a base
+    that includes itself, a missing base and a non-table section are clear errors."""
+    from smoothturn.cli import UserError
+    from smoothturn.rl.cli import read_config
+
+    configs = Path(__file__).resolve().parents[1] / "configs"
+    shipped = read_config(str(configs / "smoothturn.toml"))
+    cand = tmp_path / "cand.toml"
+    cand.write_text(f'base = "{configs / "smoothturn.toml"}"\n'
+                    '[env.rewards]\nprogress = 15.0\n[ppo]\nnum_learning_epochs = 2\n[train]\nseed = 3\n')
+    d = read_config(str(cand))
+    assert d["env"]["rewards"] == {**shipped["env"]["rewards"], "progress": 15.0}
+    assert d["ppo"] == {**shipped["ppo"], "num_learning_epochs": 2}
+    assert d["train"] == {**shipped["train"], "seed": 3}
+    assert d["env"]["sampler"] == shipped["env"]["sampler"] and d["task"] == shipped["task"]
+    # the shipped candidates are one change each from the shipped config
+    for name, section, key, value in [("epochs2", "ppo", "num_learning_epochs", 2),
+                                      ("minibatch8", "ppo", "num_mini_batches", 8)]:
+        c = read_config(str(configs / "candidates" / f"smoothturn_{name}.toml"))
+        assert c == {**shipped, section: {**shipped[section], key: value}}
+    # a relative base is relative to the file, not to the working directory
+    (tmp_path / "sub").mkdir()
+    (tmp_path / "sub" / "child.toml").write_text('base = "../cand.toml"\n[train]\nnum_envs = 8\n')
+    assert read_config(str(tmp_path / "sub" / "child.toml"))["train"] == {**d["train"], "num_envs": 8}
+    (tmp_path / "a.toml").write_text('base = "b.toml"\n')
+    (tmp_path / "b.toml").write_text('base = "a.toml"\n')
+    with pytest.raises(UserError, match="includes itself"):
+        read_config(str(tmp_path / "a.toml"))
+    (tmp_path / "c.toml").write_text('base = "missing.toml"\n')
+    with pytest.raises(UserError, match="cannot read"):
+        read_config(str(tmp_path / "c.toml"))
+    (tmp_path / "d.toml").write_text('ppo = 3\n')
+    with pytest.raises(UserError, match="ppo must be a table"):
+        read_config(str(tmp_path / "d.toml"))

@@ -11,7 +11,7 @@ def add_cli(sub) -> None:
     p.add_argument("--task", choices=["smoothturn", "baseline"], default=None,
                    help="task (default: the config file's, else smoothturn)")
     p.add_argument("--config", default=None, metavar="FILE",
-                   help="TOML or JSON: top-level task, [env] (EnvConfig fields, e.g. num_goals, n_lookahead, "
+                   help="TOML or JSON: top-level base (a config this one changes), task, [env] (EnvConfig fields, e.g. num_goals, n_lookahead, "
                         "episode_length_s, thresholds, [env.rewards.NAME] weight/params/func), [ppo] (PPOConfig "
                         "fields) and [train] (num_envs, iterations, seed); docs/training.md")
     p.add_argument("--num-envs", type=int, default=None, help="parallel envs (default 1024)")
@@ -46,9 +46,13 @@ def add_cli(sub) -> None:
     e.set_defaults(func=_export_cli)
 
 
-def read_config(path: str) -> dict:
+def read_config(path: str, _seen: tuple = ()) -> dict:
     """A training config file (TOML by suffix ``.toml``, else JSON) as a dict with only the keys
-    ``task``, ``env``, ``ppo`` and ``train``."""
+    ``task``, ``env``, ``ppo`` and ``train``.
+
+    A top-level ``base = "OTHER.toml"`` (relative to this file) reads that config first and lays this
+    one over it, table by table: a key given here replaces the base's, a table given here is merged
+    into the base's, so a candidate config holds only what it changes."""
     import json
     from pathlib import Path
 
@@ -72,13 +76,34 @@ def read_config(path: str) -> dict:
         raise UserError(f"--config {p}: {exc}") from None
     if not isinstance(d, dict):
         raise UserError(f"--config {p}: expected a table/object at the top level")
-    bad = sorted(set(d) - {"task", "env", "ppo", "train"})
+    bad = sorted(set(d) - {"base", "task", "env", "ppo", "train"})
     if bad:
-        raise UserError(f"--config {p}: unknown section(s) {bad}; expected task, [env], [ppo], [train]")
+        raise UserError(f"--config {p}: unknown section(s) {bad}; expected base, task, [env], [ppo], [train]")
+    for key in ("env", "ppo", "train"):
+        if key in d and not isinstance(d[key], dict):
+            raise UserError(f"--config {p}: {key} must be a table")
+    if "base" in d:
+        base = d.pop("base")
+        if not isinstance(base, str) or not base:
+            raise UserError(f"--config {p}: base must be a file name (relative to {p.parent})")
+        base_path = (p.parent / base).resolve()
+        chain = _seen + (p.resolve(),)
+        if base_path in chain:
+            raise UserError(f"--config {p}: base {base} includes itself "
+                            f"({' -> '.join(str(c) for c in chain + (base_path,))})")
+        d = _merge(read_config(str(base_path), chain), d)
     train_bad = sorted(set(d.get("train", {})) - {"num_envs", "iterations", "seed"})
     if train_bad:
         raise UserError(f"--config {p}: unknown [train] key(s) {train_bad}; expected num_envs, iterations, seed")
     return d
+
+
+def _merge(base: dict, over: dict) -> dict:
+    """``over`` laid over ``base``: tables merge key by key, any other value replaces the base's."""
+    out = dict(base)
+    for k, v in over.items():
+        out[k] = _merge(out[k], v) if isinstance(v, dict) and isinstance(out.get(k), dict) else v
+    return out
 
 
 def _cli(args) -> int:
