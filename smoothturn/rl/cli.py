@@ -11,9 +11,10 @@ def add_cli(sub) -> None:
     p.add_argument("--task", choices=["smoothturn", "baseline"], default=None,
                    help="task (default: the config file's, else smoothturn)")
     p.add_argument("--config", default=None, metavar="FILE",
-                   help="TOML or JSON: top-level base (a config this one changes), task, [env] (EnvConfig fields, e.g. num_goals, n_lookahead, "
-                        "episode_length_s, thresholds, [env.rewards.NAME] weight/params/func), [ppo] (PPOConfig "
-                        "fields) and [train] (num_envs, iterations, seed); docs/training.md")
+                   help="TOML or JSON: top-level base (a config file this one changes), task, [env] (EnvConfig "
+                        "fields, e.g. num_goals, n_lookahead, episode_length_s, thresholds, [env.rewards.NAME] "
+                        "weight/params/func), [ppo] (PPOConfig fields) and [train] (num_envs, iterations, seed); "
+                        "docs/training.md")
     p.add_argument("--num-envs", type=int, default=None, help="parallel envs (default 1024)")
     p.add_argument("--iterations", type=int, default=None,
                    help="PPO iterations to run (more, when resuming; default 1000)")
