@@ -483,3 +483,34 @@ def test_config_base_lays_a_candidate_over_the_shipped_config(tmp_path):
     (tmp_path / "d.toml").write_text('ppo = 3\n')
     with pytest.raises(UserError, match="ppo must be a table"):
         read_config(str(tmp_path / "d.toml"))
+
+
+def test_end_on_success_pays_the_rest_of_the_episode_at_once():
+    """With ``end_on_success`` an episode ends at its last goal (a termination, not a time-out) and
+    its reward at that step is the plain env's, plus the discounted 'seq' reward the plain env goes
+    on paying over the steps that are left."""
+    gamma, left = 0.99, 20
+    envs = [NavEnv(EnvConfig.for_task("smoothturn", num_envs=4, end_on_success=e, obs_noise=False), gamma=gamma)
+            for e in (False, True)]
+    for env in envs:  # envs 0 and 1 stand on their last goal with `left` steps to go after this one
+        goals = np.repeat(env.state.pose_w[:, None, :], 2, axis=1)
+        goals[2:, :, 0] += 3.0  # envs 2 and 3: 3 m away
+        env.tracker.reset(np.arange(4), goals)
+        env.tracker.k[:] = 1
+        env.episode_length_buf[:] = env.max_episode_length - left - 1
+    (_, r_plain, d_plain, _), (_, r_end, d_end, ex) = (env.step(torch.zeros(4, 12)) for env in envs)
+    assert d_end.tolist() == [True, True, False, False] and not d_plain.any()
+    assert not ex["time_outs"].any()
+    assert envs[1].tracker.k[:2].tolist() == [0, 0]  # reset with fresh goals
+    plain = envs[0]
+    plain.episode_length_buf -= 100  # its time-out (which zeroes the episode sums) after the loop
+    paid = []
+    for _ in range(left):
+        before = plain._episode_sums["seq"][:2].copy()
+        plain.step(torch.zeros(4, 12))
+        paid.append(plain._episode_sums["seq"][:2] - before)
+    rest = sum(gamma ** (i + 1) * p for i, p in enumerate(paid))
+    np.testing.assert_allclose((r_end - r_plain).numpy()[:2], rest, rtol=1e-5)
+    np.testing.assert_allclose((r_end - r_plain).numpy()[2:], 0.0, atol=1e-6)
+    with pytest.raises(ValueError, match="seq"):
+        NavEnv(EnvConfig.for_task("baseline", num_envs=2, end_on_success=True))

@@ -298,6 +298,12 @@ class EnvConfig:
     #: at 0 from below, so that ending an episode early never pays (on for the baseline, whose ABS
     #: task terms are time-gated; docs/training.md).
     only_positive_rewards: bool = False
+    #: Ours, off by default (the paper's episode runs its full length): end an episode when its last
+    #: goal is reached. The reward the rest of the episode would have paid (the sequential reward's 1
+    #: per step, ``w_seq · dt · Σ_{i=1..m} γ^i`` over the m steps left) is paid at that step as a
+    #: terminal bonus, so the return's expectation is unchanged up to the regularization terms, and
+    #: the steps after the last goal (~70 % of a paper-length episode at c = 1) are not simulated.
+    end_on_success: bool = False
     seed: int = 0
 
     @classmethod
@@ -379,8 +385,15 @@ def _merge_rewards(cur: Mapping[str, RewardTerm], new: Mapping[str, Any]) -> dic
 class NavEnv:
     """rsl-rl ``VecEnv`` for SmoothTurn and the single-goal baseline (see module docstring)."""
 
-    def __init__(self, cfg: EnvConfig, device: str = "cpu"):
+    def __init__(self, cfg: EnvConfig, device: str = "cpu", gamma: float = 0.99):
+        """``gamma``: the discount of the PPO that trains on this env (only ``end_on_success``'s
+        terminal bonus uses it)."""
         self.cfg = cfg
+        self.gamma = float(gamma)
+        self._seq_weight = cfg.rewards["seq"].weight if "seq" in cfg.rewards else 0.0
+        if cfg.end_on_success and (self._seq_weight == 0.0 or cfg.rewards["seq"].func is not seq):
+            raise ValueError("EnvConfig.end_on_success pays the sequential reward ('seq' term) of the steps "
+                             "it does not simulate; this config has no non-zero 'seq' term")
         self.device = device
         self.num_envs = cfg.num_envs
         self.num_actions = go2.NUM_JOINTS
@@ -408,6 +421,8 @@ class NavEnv:
                              if t.weight != 0.0]
         self.term_names = [k for k, *_ in self.reward_terms]
         self._episode_sums = {k: np.zeros(B) for k in self.term_names}
+        if cfg.end_on_success:
+            self._episode_sums["end_bonus"] = np.zeros(B)
         self._noise_scale = obs_mod.noise_scale(cfg.n_lookahead, cfg.actor_time_left)
         actor = obs_mod.terms(cfg.n_lookahead, cfg.actor_time_left)
         #: (perm, sign) left-right mirror of each observation group (smoothturn.rl.symmetry)
@@ -441,8 +456,14 @@ class NavEnv:
         fallen = st.fallen
         time_out = self.episode_length_buf.numpy() >= self.max_episode_length
         rew = self._rewards(st, cmd.torque(st.joint_pos, st.joint_vel), fallen)
-        done = fallen | time_out
-        extras = {"time_outs": torch.from_numpy(time_out & ~fallen), "log": {}}
+        success = np.zeros_like(fallen)
+        if cfg.end_on_success:
+            success = self.tracker.done & ~fallen
+            bonus = self._end_bonus(self.max_episode_length - self.episode_length_buf.numpy()) * success
+            self._episode_sums["end_bonus"] += bonus
+            rew = rew + bonus
+        done = fallen | time_out | success
+        extras = {"time_outs": torch.from_numpy(time_out & ~fallen & ~success), "log": {}}
         ids = np.flatnonzero(done)
         if ids.size:
             self._record_episode_end(ids, fallen)
@@ -455,6 +476,12 @@ class NavEnv:
         self._obs = self._compute_obs(self.state)
         extras["log"]["/curriculum_c"] = self.curriculum.c
         return self._obs, torch.from_numpy(rew.astype(np.float32)), torch.from_numpy(done), extras
+
+    def _end_bonus(self, steps_left: np.ndarray) -> np.ndarray:
+        """``(B,)`` discounted sequential reward of ``steps_left`` steps at 1 (``end_on_success``)."""
+        m = np.maximum(steps_left, 0).astype(float)
+        g = self.gamma
+        return self._seq_weight * self.dt * g * (1.0 - g ** m) / (1.0 - g)
 
     def pop_physics_time(self) -> float:
         """Seconds spent in ``Simulation.step`` since the last call (the training's time breakdown)."""

@@ -258,7 +258,7 @@ def export_checkpoint(run_dir: str | Path, checkpoint: str | Path, out_dir: str 
     env_cfg = EnvConfig.from_dict({**cfg["env"], "num_envs": 4}, base=EnvConfig.for_task(cfg["task"]))
     ppo = PPOConfig.from_dict(cfg["ppo"])
     out.mkdir(parents=True, exist_ok=True)
-    env = NavEnv(env_cfg)
+    env = NavEnv(env_cfg, gamma=ppo.gamma)
     runner = make_runner(env, ppo, out, print_fn=lambda s: None)
     ckpt = runner.load(str(ckpt_path))
     try:
@@ -339,7 +339,7 @@ def train(task: str, out_dir: str | Path, num_envs: int = 1024, iterations: int 
                                    **(env_overrides or {})}, base=EnvConfig.for_task(task))
     if ckpt is not None:
         _check_same_config(ckpt.get("env_config", {}), env_cfg.to_dict(), ckpt_path)
-    env = NavEnv(env_cfg)
+    env = NavEnv(env_cfg, gamma=ppo.gamma)
     torch.manual_seed(seed)
     runner = make_runner(env, ppo, out, print_fn, max_minutes)
     if ckpt is not None:
