@@ -464,11 +464,13 @@ def test_config_base_lays_a_candidate_over_the_shipped_config(tmp_path):
     assert d["ppo"] == {**shipped["ppo"], "num_learning_epochs": 2}
     assert d["train"] == {**shipped["train"], "seed": 3}
     assert d["env"]["sampler"] == shipped["env"]["sampler"] and d["task"] == shipped["task"]
-    # the shipped candidates are one change each from the shipped config
+    # the shipped candidates are one change each from the config they ran beside (the shipped one
+    # before episodes ended at the last goal)
+    before = {**shipped, "env": {**shipped["env"], "end_on_success": False}}
     for name, section, key, value in [("epochs2", "ppo", "num_learning_epochs", 2),
                                       ("minibatch8", "ppo", "num_mini_batches", 8)]:
         c = read_config(str(configs / "candidates" / f"smoothturn_{name}.toml"))
-        assert c == {**shipped, section: {**shipped[section], key: value}}
+        assert c == {**before, section: {**before[section], key: value}}
     # a relative base is relative to the file, not to the working directory
     (tmp_path / "sub").mkdir()
     (tmp_path / "sub" / "child.toml").write_text('base = "../cand.toml"\n[train]\nnum_envs = 8\n')
