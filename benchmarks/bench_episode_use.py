@@ -17,18 +17,20 @@ from pathlib import Path
 import torch
 
 from smoothturn.rl.env import EnvConfig, NavEnv
+from smoothturn.task import Curriculum
 
 
 def measure(policy_dir: Path, envs: int, steps: int, end_on_success: bool) -> dict:
     cfg = json.loads((policy_dir / "config.json").read_text())
-    env_cfg = EnvConfig.from_dict({**cfg["env"], "num_envs": envs, "end_on_success": end_on_success},
-                                  base=EnvConfig.for_task(cfg["task"]))
+    # the curriculum held at c = 1 (a step of 0 never moves it)
+    env_cfg = EnvConfig.from_dict({**cfg["env"], "num_envs": envs, "end_on_success": end_on_success,
+                                   "curriculum": {"step": 0.0}}, base=EnvConfig.for_task(cfg["task"]))
     env = NavEnv(env_cfg)
+    env.curriculum = Curriculum(env_cfg.curriculum, c0=1.0)
     policy = torch.jit.load(str(policy_dir / "policy.pt"))
     obs = env.get_observations()
     after = counted = ends = 0
     for t in range(steps):
-        env.curriculum._c = 1.0  # full curriculum throughout (the shipped run is at c = 1 from ~11 M samples)
         with torch.no_grad():
             obs, _, done, _ = env.step(policy(obs["policy"]))
         if t >= steps // 2:
