@@ -277,6 +277,55 @@ def test_batched_trots_and_turns():
     assert (st.yaw_rate > 0.5).all() and (np.unwrap(st.yaw) > 1.0).all()
 
 
+def test_trots_straight_while_the_body_spins():
+    """An omnidirectional base: 1.5 m/s along world +x while the heading turns at 1.5 rad/s. No
+    centripetal force is needed, so the feet must not be thrown sideways: with the foothold's turning
+    term off by √(g/h) (swing.py) the robot fell within 0.5 s of the spin's start."""
+    from smoothturn.task import wrap_to_pi
+
+    ctrl = MPCController(MPCControllerConfig(always_trot=True))
+    ref = TwistReference(1.5, 0.0, 1.5, ramp=0.75, frame="world")
+    st, h, _ = _simulate(ctrl, 3.0, planner=ref)
+    assert h.min() > 0.2
+    assert st.base_pos_w[0, 0] > 2.5 and abs(st.base_pos_w[0, 1]) < 0.4  # went straight along +x
+    # the heading follows the reference (which leads by the yaw preview) through more than a half turn
+    yaw_ref = ref.sample_horizon(3.0 + ctrl.cfg.yaw_preview, 0.01, 1).pos[0, 2]
+    assert yaw_ref > 4.0 and abs(wrap_to_pi(st.yaw[0] - yaw_ref)) < 0.3
+
+
+def test_foothold_turning_term_is_the_pendulum_offset():
+    """The turning term of the Raibert foothold is a length, ½ (h/g) |v| ω (MIT's Cheetah controller),
+    outside the turn, and proportional to the height h (not √h)."""
+    from smoothturn.controllers.mpc.swing import SwingConfig, raibert_foothold
+
+    cfg = SwingConfig(k_v=0.0, max_reach=10.0)
+    v, w = 1.5, 1.2
+
+    def lateral(h, omega):
+        p = raibert_foothold(np.zeros(2), np.zeros(3), 0.0, [v, 0.0], [v, 0.0], omega, 0.0, 0.0, h, cfg)
+        return p[1]
+    assert lateral(0.3, w) == pytest.approx(-0.5 * 0.3 / GRAVITY * v * w)  # left turn: foot to the right
+    assert lateral(0.3, -w) == pytest.approx(0.5 * 0.3 / GRAVITY * v * w)
+    assert lateral(0.6, w) == pytest.approx(2 * lateral(0.3, w))
+
+
+def test_configs_from_lists_hash_and_run():
+    """Lists (as JSON or TOML give them) for the weights and gains become tuples: the controller caches
+    matrices by config, and an unhashable config once made every act() fall back to the PD stand."""
+    from smoothturn.controllers.mpc import GaitConfig, MPCConfig
+    from smoothturn.controllers.mpc.swing import SwingConfig
+
+    cfg = MPCControllerConfig(mpc=MPCConfig(q_weights=[50, 50, 30, 20, 20, 200, 1, 1, 1, 5, 5, 1]),
+                              gait=GaitConfig(offsets=[0, 0.5, 0.5, 0]), swing=SwingConfig(kp=[500, 500, 400]))
+    hash(cfg)
+    assert cfg == MPCControllerConfig()
+    ctrl = MPCController(cfg)
+    _simulate(ctrl, 0.3)
+    assert ctrl.episode_events(0)["controller_errors"] == 0
+    with pytest.raises(ValueError, match="12 weights"):
+        MPCConfig(q_weights=[1.0] * 11)
+
+
 def test_batched_commands_equal_single_env_and_unbatched_reference():
     """Driving the same states: a 3-env batch, three 1-env batched controllers and the Pinocchio +
     CasADi one-env reference give the same motor commands (to QP solver tolerance)."""

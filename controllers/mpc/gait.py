@@ -26,6 +26,12 @@ class GaitConfig:
     fast_speed: float = 1.5
     fast_period: float = 0.26
 
+    def __post_init__(self):  # a list (JSON, TOML) becomes a tuple, so that the config hashes
+        offsets = tuple(float(x) for x in self.offsets)
+        if len(offsets) != 4:
+            raise ValueError(f"GaitConfig.offsets needs 4 phase offsets (FL, FR, RL, RR), got {len(offsets)}")
+        object.__setattr__(self, "offsets", offsets)
+
     @property
     def stance_time(self) -> float:
         return self.period * self.duty

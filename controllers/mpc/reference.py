@@ -18,11 +18,15 @@ class _Ref:
 
 
 class TwistReference:
-    """Body-frame velocity ``(vx, vy)`` [m/s] and yaw rate [rad/s] from ``start_pose_w`` at ``t_start``,
-    after a linear ramp of ``ramp`` seconds."""
+    """Velocity ``(vx, vy)`` [m/s] and yaw rate [rad/s] from ``start_pose_w`` at ``t_start``, after a
+    linear ramp of ``ramp`` seconds. ``frame="body"``: the velocity turns with the heading (an arc);
+    ``"world"``: it keeps its world direction while the body yaws (a straight line, the body spinning)."""
 
     def __init__(self, vx: float, vy: float, yaw_rate: float, start_pose_w=(0.0, 0.0, 0.0),
-                 t_start: float = 0.0, ramp: float = 1.0):
+                 t_start: float = 0.0, ramp: float = 1.0, frame: str = "body"):
+        if frame not in ("body", "world"):
+            raise ValueError(f"frame must be 'body' or 'world', got {frame!r}")
+        self.frame = frame
         self.v_b = np.array([vx, vy], dtype=float)
         self.w = float(yaw_rate)
         self.start = np.asarray(start_pose_w, dtype=float)
@@ -44,8 +48,12 @@ class TwistReference:
             ts = np.linspace(0.0, max(tau, 0.0), 200)
             s, a = self._scale_integral(ts)
             yaw = self.start[2] + self.w * s
-            vx = a * (np.cos(yaw) * self.v_b[0] - np.sin(yaw) * self.v_b[1])
-            vy = a * (np.sin(yaw) * self.v_b[0] + np.cos(yaw) * self.v_b[1])
+            if self.frame == "world":
+                yaw_v = np.full_like(yaw, self.start[2])  # the velocity's frame: the start heading
+            else:
+                yaw_v = yaw
+            vx = a * (np.cos(yaw_v) * self.v_b[0] - np.sin(yaw_v) * self.v_b[1])
+            vy = a * (np.sin(yaw_v) * self.v_b[0] + np.cos(yaw_v) * self.v_b[1])
             h = ts[1] - ts[0] if len(ts) > 1 else 0.0
             x = self.start[0] + np.trapezoid(vx, dx=h) if h > 0 else self.start[0]
             y = self.start[1] + np.trapezoid(vy, dx=h) if h > 0 else self.start[1]

@@ -93,6 +93,13 @@ class MPCConfig:
     #: 1 mN) and cost 28 % of the solve time (0.42 → 0.30 ms per QP, one thread).
     precondition: bool = False
 
+    def __post_init__(self):
+        # a list (JSON, TOML) becomes a tuple: the config keys cached matrices, so it must hash
+        q = tuple(float(w) for w in self.q_weights)
+        if len(q) != 12:
+            raise ValueError(f"MPCConfig.q_weights needs 12 weights (rpy, xyz, ω, v), got {len(q)}")
+        object.__setattr__(self, "q_weights", q)
+
 
 def _skew(v):
     return ca.vertcat(ca.horzcat(0, -v[2], v[1]), ca.horzcat(v[2], 0, -v[0]), ca.horzcat(-v[1], v[0], 0))

@@ -2,12 +2,19 @@
 
 Foothold for a leg touching down in ``t_td`` seconds::
 
-    p = p_hip(t_td) + v_des T_st / 2 + k_v (v - v_des) + ½ √(h/g) (v × ω_des)
+    p = p_hip(t_td) + v_des T_st / 2 + k_v (v - v_des) + ½ (h/g) (v × ω_des)
 
 ``p_hip(t_td)`` is the hip's nominal foot point carried forward along the reference (position
 plus the yaw turned by ``ω_des t_td``); the second term centres the stance on the hip; the third
-is the velocity feedback; the last the centripetal (turning) correction. The offset from the hip
-is clipped to ``max_reach`` m.
+is the velocity feedback; the last the centripetal (turning) correction of MIT's Cheetah
+controller: a linear inverted pendulum of height h accelerates at (g/h) × (CoM − foot), so a
+turn's centripetal acceleration ω × v wants the feet (h/g) ω × v outside it (½ of that, MIT's
+gain). The offset from the hip is clipped to ``max_reach`` m.
+
+That term once read ½ √(h/g) (v × ω_des), a length per second, not a length: 5.7× too large at
+h = 0.30 m (0.20 m sideways at 1.5 m/s and 1.5 rad/s). It threw the feet outward whenever the
+body yawed while moving, and was why the trot fell at speed × yaw rate above ~1.5 m·rad/s²
+(docs/benchmarks.md, "The foothold bug").
 
 Swing: horizontal cubic Bézier (control points p0, p0, pf, pf: zero velocity at both ends),
 vertical two cubic Béziers up to ``apex`` above the higher end and down again.
@@ -30,6 +37,13 @@ class SwingConfig:
     kd: tuple = (12.0, 12.0, 10.0)  #: Cartesian damping [N·s/m]
     joint_kd: float = 0.5  #: extra joint damping on swing legs, applied every physics step [N·m·s/rad]
 
+    def __post_init__(self):  # lists (JSON, TOML) become tuples, so that the config hashes
+        for name in ("kp", "kd"):
+            v = tuple(float(x) for x in getattr(self, name))
+            if len(v) != 3:
+                raise ValueError(f"SwingConfig.{name} needs 3 values (x, y, z), got {len(v)}")
+            object.__setattr__(self, name, v)
+
 
 def raibert_foothold(nominal_b, base_pos_w, yaw, v_w, v_des_w, yaw_rate_des, t_td, t_stance,
                      height: float, cfg: SwingConfig, ground_z: float = 0.0) -> np.ndarray:
@@ -46,7 +60,7 @@ def raibert_foothold(nominal_b, base_pos_w, yaw, v_w, v_des_w, yaw_rate_des, t_t
     hip = np.asarray(base_pos_w, dtype=float)[..., :2] + v_des * np.asarray(t_td)[..., None] + np.stack(
         [c * nominal_b[..., 0] - s * nominal_b[..., 1], s * nominal_b[..., 0] + c * nominal_b[..., 1]], -1)
     v = np.asarray(v_w, dtype=float)[..., :2]
-    k = 0.5 * np.sqrt(height / GRAVITY) * np.asarray(yaw_rate_des, dtype=float)
+    k = 0.5 * (height / GRAVITY) * np.asarray(yaw_rate_des, dtype=float)  # [s²·rad/s]: (h/g) v ω is a length
     centripetal = np.stack([v[..., 1] * k, -v[..., 0] * k], -1)
     off = v_des * (np.asarray(t_stance)[..., None] / 2) + cfg.k_v * (v - v_des) + centripetal
     n = np.linalg.norm(off, axis=-1, keepdims=True)
