@@ -395,6 +395,8 @@ def _solve(inp: InputParameter, ndof: int = 3) -> Trajectory:
         result = Ruckig(ndof).calculate(inp, traj)
     except RuckigError as exc:
         raise PlannerError(f"ruckig rejected the segment: {str(exc).strip()}", inputs) from exc
+    except ValueError as exc:  # ruckig's bindings raise this for an error code its Result enum lacks (-101)
+        raise PlannerError(f"ruckig failed with an unknown result ({exc})", inputs) from exc
     if result not in (Result.Working, Result.Finished):
         raise PlannerError(f"ruckig failed with {result}", inputs)
     return traj

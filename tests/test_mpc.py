@@ -18,6 +18,7 @@ from smoothturn.controllers.mpc import (
     condense_batch,
 )
 from smoothturn.controllers.mpc.reference import TwistReference
+from smoothturn.controllers.mpc.controller import STAND_KD, STAND_KP
 from smoothturn.controllers.mpc.srb import FORCE_DECIMALS, GRAVITY
 from smoothturn.sim import Randomization, SimConfig, Simulation
 
@@ -98,6 +99,55 @@ def test_friction_cone_and_swing_legs_hold(ref_ctrl):
             assert (np.abs(F[..., 1]) <= mu * fz + tol).all()
             assert (fz >= mpc.cfg.fz_min * contacts[b] - tol).all() and (fz <= mpc.cfg.fz_max + tol).all()
             np.testing.assert_allclose(F[~contacts[b]], 0.0, atol=tol)
+
+
+def test_diamond_cone_is_mujocos_pyramid_and_holds_in_the_qp(ref_ctrl):
+    """``friction_cone="diamond"``: |f_x| + |f_y| ≤ μ f_z in world axes. That is MuJoCo's pyramidal cone
+    on the floor (its edges n ± μ t₁, n ± μ t₂, with the contact frame's tangents on the world axes,
+    read here from a simulated stance); the batched and the one-env QPs both keep their forces in it."""
+    import mujoco
+
+    from smoothturn.controllers.mpc import ConvexMPC, MPCConfig
+    from smoothturn.controllers.mpc.srb import project_to_cone
+
+    from smoothturn.sim import MotorCommand
+
+    sim = Simulation(1, SimConfig(cone="pyramidal"), seed=0)
+    assert sim.model.opt.cone == mujoco.mjtCone.mjCONE_PYRAMIDAL
+    for _ in range(20):
+        sim.step(MotorCommand.pd(go2.DEFAULT_JOINT_POS[None], STAND_KP, STAND_KD))
+    d = mujoco.MjData(sim.model)
+    mujoco.mj_setState(sim.model, d, sim.state[0], mujoco.mjtState.mjSTATE_FULLPHYSICS)
+    mujoco.mj_forward(sim.model, d)
+    assert d.ncon == 4  # the four feet stand on the floor
+    for c in d.contact[:d.ncon]:
+        frame = c.frame.reshape(3, 3)  # rows: normal, tangent 1, tangent 2
+        np.testing.assert_allclose(np.abs(frame[0]), [0, 0, 1], atol=1e-9)
+        np.testing.assert_allclose(np.sort(np.abs(frame[1:, :2]).ravel()), [0, 0, 1, 1], atol=1e-9)
+
+    cfg = replace(MPCConfig(), friction_cone="diamond", mu=0.55)
+    bmpc = BatchedConvexMPC(ref_ctrl.mass, ref_ctrl.inertia_b, cfg)
+    one = ConvexMPC(ref_ctrl.mass, ref_ctrl.inertia_b, cfg)
+    rng = np.random.default_rng(1)
+    x0, xref, r, yaw, contacts = _random_problems(rng, 12, cfg.horizon)
+    x0[:, 9:11] += rng.uniform(-2, 2, (12, 2))  # hard pushes ask for large diagonal forces
+    bmpc.resize(12)
+    bforces, bok = bmpc.solve(x0, xref, r, yaw, contacts)
+    assert bok.all()
+    diagonal = 0.0
+    for b in range(12):
+        one.reset()
+        forces, ok = one.solve(x0[b], xref[b], r[b], yaw[b], contacts[b])
+        assert ok
+        for F in (forces, bforces[b]):
+            l1 = np.abs(F[..., 0]) + np.abs(F[..., 1])
+            assert (l1 <= cfg.mu * F[..., 2] + 1e-2).all()
+            diagonal = max(diagonal, float(np.max(np.minimum(np.abs(F[..., 0]), np.abs(F[..., 1])))))
+    assert diagonal > 1.0  # the test exercised diagonal forces, where box and diamond differ
+    f = project_to_cone(np.array([[30.0, -30.0, 100.0], [10.0, 0.0, 100.0]]), 0.5, "diamond")
+    np.testing.assert_allclose(f, [[25.0, -25.0, 100.0], [10.0, 0.0, 100.0]])
+    with pytest.raises(ValueError, match="friction_cone"):
+        MPCConfig(friction_cone="circle")
 
 
 def test_batched_condensing_equals_casadi(ref_ctrl):

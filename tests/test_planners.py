@@ -366,3 +366,27 @@ def test_independent_yaw_timing_arrives_early_and_holds():
     assert mid.pos[2] == pytest.approx(math.pi / 2, abs=1e-6) and mid.vel[2] == 0.0
     sync = plan_through_goals(START, TRACKS["90ccw"], PlannerConfig(yaw_timing="synchronized"))
     assert abs(sync.at_time(0.5 * (sync.segment_end_times[0] + sync.segment_end_times[1])).pos[2] - math.pi / 2) > 0.1
+
+
+def test_unknown_ruckig_result_is_a_planner_error(monkeypatch):
+    """ruckig's bindings raise ValueError for an error code missing from its Result enum (-101, seen
+    on the pass-velocity search's candidates): a PlannerError, which the search skips and the MPC
+    counts, not an exception that escapes the planner."""
+    import smoothturn.planners.ruckig_planner as rp
+
+    limits = PlannerLimits(v_max=3.0, a_max=5.0, j_max=30.0, yaw_rate_max=4.0, yaw_acc_max=16.0, yaw_jerk_max=96.0)
+    goals = track((0, -60, -60))
+    last = goals[-1]
+    goals = np.vstack([goals, [last[0] + math.cos(last[2]), last[1] + math.sin(last[2]), last[2]]])
+    traj = plan_through_goals(START, goals, PlannerConfig(limits=limits, corner_exponent=0.5, dt=0.025))
+    assert np.isfinite(traj.duration) and traj.duration > 0  # raised ValueError: -101 before
+
+    class Broken:
+        def __init__(self, ndof):
+            pass
+
+        def calculate(self, inp, traj):
+            raise ValueError("-101 is not a valid Result")
+    monkeypatch.setattr(rp, "Ruckig", Broken)
+    with pytest.raises(PlannerError, match="unknown result"):
+        plan_through_goals(START, TRACKS["90ccw"])

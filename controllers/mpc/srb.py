@@ -69,6 +69,30 @@ def single_thread_openmp() -> bool:
         return False
 
 
+FRICTION_CONES = ("box", "diamond")
+
+
+def friction_rows(mu: float, cone: str = "box") -> np.ndarray:
+    """``(4, 3)`` rows ``A`` with ``A f ≤ 0`` ⇔ ``f`` in the friction pyramid (``MPCConfig.friction_cone``)."""
+    if cone == "box":
+        return np.array([[1, 0, -mu], [-1, 0, -mu], [0, 1, -mu], [0, -1, -mu]], dtype=float)
+    if cone == "diamond":
+        return np.array([[1, 1, -mu], [1, -1, -mu], [-1, 1, -mu], [-1, -1, -mu]], dtype=float)
+    raise ValueError(f"friction cone must be one of {FRICTION_CONES}, got {cone!r}")
+
+
+def project_to_cone(f: np.ndarray, mu: float, cone: str = "box") -> np.ndarray:
+    """Forces ``(..., 3)`` with the tangential part shrunk into the friction pyramid (``f_z`` kept)."""
+    f = np.array(f, dtype=float)
+    fz = np.maximum(f[..., 2:3], 0.0)
+    if cone == "box":
+        f[..., :2] = np.clip(f[..., :2], -mu * fz, mu * fz)
+    else:
+        l1 = np.abs(f[..., :2]).sum(-1, keepdims=True)
+        f[..., :2] *= np.minimum(1.0, mu * fz / np.maximum(l1, 1e-12))
+    return f
+
+
 @dataclass(frozen=True)
 class MPCConfig:
     """Convex MPC settings (defaults: horizon 10 × 0.03 s = 0.3 s, one trot period)."""
@@ -76,6 +100,11 @@ class MPCConfig:
     horizon: int = 10  #: number of steps N
     dt: float = 0.03  #: step [s]
     mu: float = 0.4  #: friction coefficient of the pyramid (0.6 slipped on the eval floor's μ ≈ 0.63)
+    #: shape of the friction pyramid in world axes: ``"box"`` (|f_x|, |f_y| ≤ μ f_z) or ``"diamond"``
+    #: (|f_x| + |f_y| ≤ μ f_z). MuJoCo's pyramidal cone (condim 3) is the diamond: its edges are
+    #: n ± μ t₁, n ± μ t₂, and on the flat floor the contact frame's tangents are the world x and y
+    #: axes. The box allows √2 μ f_z diagonally, past the floor's cone for μ_floor < √2 μ.
+    friction_cone: str = "box"
     fz_min: float = 0.0  #: minimum normal force on a stance foot [N]
     fz_max: float = 150.0  #: maximum normal force [N]
     #: state weights for (roll, pitch, yaw, x, y, z, ωx, ωy, ωz, vx, vy, vz)
@@ -94,6 +123,8 @@ class MPCConfig:
     precondition: bool = False
 
     def __post_init__(self):
+        if self.friction_cone not in FRICTION_CONES:
+            raise ValueError(f"MPCConfig.friction_cone must be one of {FRICTION_CONES}, got {self.friction_cone!r}")
         # a list (JSON, TOML) becomes a tuple: the config keys cached matrices, so it must hash
         q = tuple(float(w) for w in self.q_weights)
         if len(q) != 12:
@@ -151,10 +182,10 @@ def build_qp_function(mass: float, inertia_b: np.ndarray, cfg: MPCConfig) -> ca.
                        ["x0", "xref", "r", "yaw", "q", "alpha"], ["H", "g"])
 
 
-def friction_pyramid(mu: float, horizon: int) -> np.ndarray:
-    """``(16 N, 12 N)`` matrix C with ``C U ≤ 0`` ⇔ ``|f_x|, |f_y| ≤ μ f_z`` for every foot and step."""
-    blk = np.array([[1, 0, -mu], [-1, 0, -mu], [0, 1, -mu], [0, -1, -mu]], dtype=float)
-    return np.kron(np.eye(4 * horizon), blk)
+def friction_pyramid(mu: float, horizon: int, cone: str = "box") -> np.ndarray:
+    """``(16 N, 12 N)`` matrix C with ``C U ≤ 0`` ⇔ every foot's force of every step in the pyramid
+    (:func:`friction_rows`: ``|f_x|, |f_y| ≤ μ f_z`` for ``"box"``, ``|f_x| + |f_y| ≤ μ f_z`` for ``"diamond"``)."""
+    return np.kron(np.eye(4 * horizon), friction_rows(mu, cone))
 
 
 class ConvexMPC:
@@ -271,8 +302,7 @@ class ConvexMPC:
     def _pyramid(self, nf: int) -> np.ndarray:
         C = self._pyramids.get(nf)
         if C is None:
-            blk = np.array([[1, 0, -self.cfg.mu], [-1, 0, -self.cfg.mu], [0, 1, -self.cfg.mu], [0, -1, -self.cfg.mu]])
-            C = self._pyramids[nf] = np.kron(np.eye(nf), blk)
+            C = self._pyramids[nf] = np.kron(np.eye(nf), friction_rows(self.cfg.mu, self.cfg.friction_cone))
         return C
 
     def _check(self, nf, lb, ub):
@@ -310,10 +340,7 @@ class ConvexMPC:
             self.fallback_static_count += 1
             f = np.clip(self._static(contacts).reshape(-1), lb, ub).reshape(-1, 4, 3)
         # project onto the pyramid: shrink tangential components where needed
-        fz = f[..., 2:3]
-        tang = f[..., :2]
-        f[..., :2] = np.clip(tang, -self.cfg.mu * fz, self.cfg.mu * fz)
-        return f
+        return project_to_cone(f, self.cfg.mu, self.cfg.friction_cone)
 
 
 # --------------------------------------------------------------------------- B envs at once
@@ -486,8 +513,7 @@ class BatchedConvexMPC:
     @functools.lru_cache(maxsize=64)
     def _constraints(self, nf: int):
         """``C (5 nf, 3 nf)``, lower and upper bounds: friction pyramid and normal-force rows per foot-step."""
-        mu = self.cfg.mu
-        blk = np.array([[1, 0, -mu], [-1, 0, -mu], [0, 1, -mu], [0, -1, -mu], [0, 0, 1]], dtype=float)
+        blk = np.vstack([friction_rows(self.cfg.mu, self.cfg.friction_cone), [0.0, 0.0, 1.0]])
         C = np.kron(np.eye(nf), blk)
         lo = np.tile([-1e20, -1e20, -1e20, -1e20, self.cfg.fz_min], nf)
         hi = np.tile([0.0, 0.0, 0.0, 0.0, self.cfg.fz_max], nf)
@@ -562,9 +588,8 @@ class BatchedConvexMPC:
         f = x.reshape(-1, 3)
         if not np.isfinite(f).all():
             return np.inf
-        mu_fz = self.cfg.mu * f[:, 2]
-        return float(max(0.0, (np.abs(f[:, 0]) - mu_fz).max(), (np.abs(f[:, 1]) - mu_fz).max(),
-                         (f[:, 2] - self.cfg.fz_max).max(), (self.cfg.fz_min - f[:, 2]).max()))
+        cone = f @ friction_rows(self.cfg.mu, self.cfg.friction_cone).T
+        return float(max(0.0, cone.max(), (f[:, 2] - self.cfg.fz_max).max(), (self.cfg.fz_min - f[:, 2]).max()))
 
     def _solve_many(self, jobs) -> list:
         """Solve QPs ``(H, g, nf, x_warm or None)``; returns ``(x, status)`` per QP, in order."""
@@ -635,7 +660,4 @@ class BatchedConvexMPC:
         c = contacts[..., None]
         lo = c * np.array([-cfg.mu * cfg.fz_max, -cfg.mu * cfg.fz_max, cfg.fz_min])
         hi = c * np.array([cfg.mu * cfg.fz_max, cfg.mu * cfg.fz_max, cfg.fz_max])
-        f = np.clip(f, lo, hi)
-        fz = f[..., 2:3]
-        f[..., :2] = np.clip(f[..., :2], -cfg.mu * fz, cfg.mu * fz)
-        return f
+        return project_to_cone(np.clip(f, lo, hi), cfg.mu, cfg.friction_cone)
