@@ -17,8 +17,8 @@ from smoothturn.controllers.mpc import (
     UnbatchedMPCController,
     condense_batch,
 )
-from smoothturn.controllers.mpc.reference import TwistReference
 from smoothturn.controllers.mpc.controller import STAND_KD, STAND_KP
+from smoothturn.controllers.mpc.reference import TwistReference
 from smoothturn.controllers.mpc.srb import FORCE_DECIMALS, GRAVITY
 from smoothturn.sim import Randomization, SimConfig, Simulation
 
@@ -109,7 +109,6 @@ def test_diamond_cone_is_mujocos_pyramid_and_holds_in_the_qp(ref_ctrl):
 
     from smoothturn.controllers.mpc import ConvexMPC, MPCConfig
     from smoothturn.controllers.mpc.srb import project_to_cone
-
     from smoothturn.sim import MotorCommand
 
     sim = Simulation(1, SimConfig(cone="pyramidal"), seed=0)
