@@ -364,10 +364,11 @@ def test_configs_from_lists_hash_and_run():
     from smoothturn.controllers.mpc import GaitConfig, MPCConfig
     from smoothturn.controllers.mpc.swing import SwingConfig
 
-    cfg = MPCControllerConfig(mpc=MPCConfig(q_weights=[50, 50, 30, 20, 20, 200, 1, 1, 1, 5, 5, 1]),
-                              gait=GaitConfig(offsets=[0, 0.5, 0.5, 0]), swing=SwingConfig(kp=[500, 500, 400]))
+    d = MPCControllerConfig()
+    cfg = MPCControllerConfig(mpc=MPCConfig(q_weights=list(d.mpc.q_weights)), gait=GaitConfig(offsets=list(d.gait.offsets)),
+                              swing=SwingConfig(kp=list(d.swing.kp), kd=list(d.swing.kd)))
     hash(cfg)
-    assert cfg == MPCControllerConfig()
+    assert cfg == d
     ctrl = MPCController(cfg)
     _simulate(ctrl, 0.3)
     assert ctrl.episode_events(0)["controller_errors"] == 0

@@ -33,6 +33,7 @@ that this controller replaced; the tests compare the two.
 """
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -61,28 +62,23 @@ class MPCControllerConfig:
     mpc: MPCConfig = field(default_factory=MPCConfig)
     gait: GaitConfig = field(default_factory=GaitConfig)
     swing: SwingConfig = field(default_factory=SwingConfig)
-    mpc_every: int = 6  #: act() calls per MPC solve (control_dt · mpc_every should equal mpc.dt)
+    mpc_every: int = 5  #: act() calls per MPC solve (control_dt · mpc_every should equal mpc.dt)
     base_height: float = 0.30  #: reference base height [m]
-    #: planner limits. v_max 1.6 m/s, a 2.5 m/s², yaw 3 rad/s, 8 rad/s². Faster limits fell in the
-    #: 32-episode eval: v 2.2 / a 3 / yaw 3, 12 fell on 8 of 32 60cw episodes (floor μ 0.60–0.83, at
-    #: the corners, ~2 m/s: late touchdowns, fz saturating at fz_max); v 2.2 / a 2.5 / yaw 8 still
-    #: fell on 4 of 5 of those, the earlier 2.0 / 2.5 / 2.5 / 8 on 1 of 3; v 1.8 on none of 4, but
-    #: 1.8 fell on 1 of 32 150zigzag episodes (μ 0.63, sideways trot after the 150° corner) and
-    #: 1.6 on none of 4 × 32 (docs/benchmarks.md).
-    #: issue #11: v 1.8 / a 2.5 with corners as at v 1.6 (corner_v_max), yaw 1.5 / 4 and the
-    #: speed × yaw-rate bound below; v 2.0 / a 3.0 fell on ~3 % of the paper-track episodes, all on
-    #: floors of μ 0.60–0.66 (docs/benchmarks.md). 2026-12-13: a 2.0 (was 2.5) with C 1.35 (was 1.5):
-    #: on 20 random 6-goal tracks (320 episodes) FR 0.9 % against 3.4 %, 0.2–0.6 s slower on the
-    #: paper tracks (docs/benchmarks.md, "Safer on random tracks")
-    v_max: float = 1.8  #: planner planar speed limit [m/s]
-    a_max: float = 2.0  #: planner planar acceleration limit [m/s²]
-    yaw_rate_max: float = 1.5  #: planner yaw rate limit [rad/s]
-    yaw_acc_max: float = 4.0  #: planner yaw acceleration limit [rad/s²]
+    #: planner limits. History (docs/benchmarks.md): v 1.6–1.8 m/s, a 2.0–2.5 m/s², yaw 1.5 rad/s and a
+    #: speed × yaw-rate bound of 1.35 m·rad/s² until 2026-12-18, because the trot fell when the body
+    #: yawed at speed. That was a foothold bug (swing.py: the turning term was √(g/h) ≈ 5.7× too
+    #: large), not the trot. With it fixed, the diamond friction cone, faster gait and tracking
+    #: gains, the limits below ran the 16 paper-track cells and the random six-goal tracks without
+    #: a fall (docs/benchmarks.md, "The foothold bug and what it unlocked").
+    v_max: float = 3.0  #: planner planar speed limit [m/s]
+    a_max: float = 5.0  #: planner planar acceleration limit [m/s²] (the trot reaches ~4; replans absorb the lag)
+    yaw_rate_max: float = 3.0  #: planner yaw rate limit [rad/s]
+    yaw_acc_max: float = 12.0  #: planner yaw acceleration limit [rad/s²]
     #: planner corner speed ``v_max cos(turn/2)^corner_exponent`` at a goal (PlannerConfig)
     corner_exponent: float = 1.0
-    #: corner speeds scale with min(v_max, corner_v_max): v 1.8 on straights, corners as with the
-    #: earlier v 1.6 (at 1.8 the 60° corners fell on floors of μ ≈ 0.6, docs/benchmarks.md)
-    corner_v_max: float = 1.6
+    #: corner speeds scale with min(v_max, corner_v_max) (1.6 until 2026-12-18, when the 60° corners
+    #: fell at 1.8 m/s on floors of μ ≈ 0.6)
+    corner_v_max: float = 3.0
     #: planner yaw timing (PlannerConfig.yaw_timing): "synchronized" (yaw spread over the segment)
     #: or "independent" (turn as fast as the yaw limits allow; fell at speed, docs/benchmarks.md)
     yaw_timing: str = "synchronized"
@@ -90,17 +86,18 @@ class MPCControllerConfig:
     pass_search: bool = True
     #: replan a missed goal to a stop this long after its planned pass time [s] (PlannerConfig.miss_grace)
     miss_grace: float = 0.15
-    #: planner bound on planar speed × |yaw rate| [m·rad/s²] (PlannerConfig.turn_speed_product):
-    #: on constant-twist arcs the trot held v·ω of only ~1.1–1.6 (docs/benchmarks.md); 1.35 with a_max 2.0
-    turn_speed_product: float = 1.35
-    #: pass the last goal moving, at rest this far beyond it [m] (PlannerConfig.run_out; mpc only).
-    #: 0.4 m gained nothing on the zigzags and fell once in 8 90ccw episodes at (0.1 m, 5°)
-    run_out: float = 0.0
+    #: planner bound on planar speed × |yaw rate| [m·rad/s²] (PlannerConfig.turn_speed_product); none
+    #: since the foothold fix (1.35 before: the buggy trot held only ~1.1–1.6, docs/benchmarks.md)
+    turn_speed_product: float = math.inf
+    #: pass the last goal moving, at rest this far beyond it [m] (PlannerConfig.run_out; mpc only):
+    #: the task ends at the last goal, so braking to rest on it only costs time (0.3–0.4 s at 3 m/s)
+    run_out: float = 1.0
     max_pos_error: float = 0.25  #: reference position clipped to this distance from the robot [m]
     #: the yaw reference is the planner's yaw this many seconds ahead [s]. The planner
     #: time-synchronizes yaw with the position, so after a sharp corner the heading lags the path
     #: and the robot would trot sideways at > 1 m/s; leading the yaw turns it into the new segment.
-    yaw_preview: float = 0.3
+    #: 0.15 (was 0.3): a shorter lead spreads the corner's spin over more of the segment
+    yaw_preview: float = 0.15
     #: the previewed yaw stops at the current goal's heading until that goal's pass time
     preview_stops_at_goal: bool = True
     stand_when_idle: bool = True  #: stand (no stepping) when the reference is at rest

@@ -97,18 +97,21 @@ def project_to_cone(f: np.ndarray, mu: float, cone: str = "box") -> np.ndarray:
 class MPCConfig:
     """Convex MPC settings (defaults: horizon 10 × 0.03 s = 0.3 s, one trot period)."""
 
-    horizon: int = 10  #: number of steps N
-    dt: float = 0.03  #: step [s]
-    mu: float = 0.4  #: friction coefficient of the pyramid (0.6 slipped on the eval floor's μ ≈ 0.63)
+    horizon: int = 12  #: number of steps N (12 × 0.025 s = 0.3 s; 10 × 0.03 s before 2026-12-18)
+    dt: float = 0.025  #: step [s]
+    #: friction coefficient of the pyramid. The eval floors have μ 0.6–1.0; with the diamond (below)
+    #: 0.55 is within the floor's cone in every direction (the box with 0.4 was not, diagonally)
+    mu: float = 0.55
     #: shape of the friction pyramid in world axes: ``"box"`` (|f_x|, |f_y| ≤ μ f_z) or ``"diamond"``
     #: (|f_x| + |f_y| ≤ μ f_z). MuJoCo's pyramidal cone (condim 3) is the diamond: its edges are
     #: n ± μ t₁, n ± μ t₂, and on the flat floor the contact frame's tangents are the world x and y
     #: axes. The box allows √2 μ f_z diagonally, past the floor's cone for μ_floor < √2 μ.
-    friction_cone: str = "box"
+    friction_cone: str = "diamond"
     fz_min: float = 0.0  #: minimum normal force on a stance foot [N]
-    fz_max: float = 150.0  #: maximum normal force [N]
-    #: state weights for (roll, pitch, yaw, x, y, z, ωx, ωy, ωz, vx, vy, vz)
-    q_weights: tuple = (50.0, 50.0, 30.0, 20.0, 20.0, 200.0, 1.0, 1.0, 1.0, 5.0, 5.0, 1.0)
+    fz_max: float = 180.0  #: maximum normal force [N] (150 before 2026-12-18)
+    #: state weights for (roll, pitch, yaw, x, y, z, ωx, ωy, ωz, vx, vy, vz); xy 40 and v_xy 20 (were
+    #: 20 and 5) track the faster references of 2026-12-18
+    q_weights: tuple = (50.0, 50.0, 30.0, 40.0, 40.0, 200.0, 1.0, 1.0, 1.0, 20.0, 20.0, 1.0)
     alpha: float = 1e-5  #: force regularization
     #: proxsuite absolute tolerance (primal residual in N). 1e-4 N was far below what matters and,
     #: with H's eigenvalues spanning 1e-5…5, made proxsuite stall and report PRIMAL_INFEASIBLE.

@@ -30,12 +30,17 @@ GRAVITY = 9.81
 
 @dataclass(frozen=True)
 class SwingConfig:
-    apex: float = 0.08  #: swing height above the lift-off/touch-down points [m]
+    apex: float = 0.06  #: swing height above the lift-off/touch-down points [m] (MIT: 0.06; 0.08 before 2026-12-18)
     k_v: float = 0.08  #: Raibert velocity feedback gain [s]
     max_reach: float = 0.25  #: max horizontal foothold offset from the nominal point [m]
+    #: the hip point is turned by the yaw rate over the time to touch-down plus this fraction of the
+    #: stance (MIT's Cheetah controller: ½, the stance centred on the turning hip; 0: to touch-down only)
+    yaw_stance_fraction: float = 0.5
     kp: tuple = (500.0, 500.0, 400.0)  #: Cartesian stiffness [N/m] (x, y, z)
     kd: tuple = (12.0, 12.0, 10.0)  #: Cartesian damping [N·s/m]
-    joint_kd: float = 0.5  #: extra joint damping on swing legs, applied every physics step [N·m·s/rad]
+    #: extra joint damping on swing legs toward the swing's joint velocity, applied every physics step
+    #: [N·m·s/rad]. 2.0 (was 0.5): the feet keep up with 0.1-s swings at 2.5 m/s (docs/benchmarks.md)
+    joint_kd: float = 2.0
 
     def __post_init__(self):  # lists (JSON, TOML) become tuples, so that the config hashes
         for name in ("kp", "kd"):
@@ -54,7 +59,8 @@ def raibert_foothold(nominal_b, base_pos_w, yaw, v_w, v_des_w, yaw_rate_des, t_t
     [rad, rad/s, s, s].
     """
     nominal_b = np.asarray(nominal_b, dtype=float)
-    yaw_td = np.asarray(yaw, dtype=float) + np.asarray(yaw_rate_des, dtype=float) * t_td
+    yaw_td = np.asarray(yaw, dtype=float) + np.asarray(yaw_rate_des, dtype=float) * (
+        t_td + cfg.yaw_stance_fraction * np.asarray(t_stance, dtype=float))
     c, s = np.cos(yaw_td), np.sin(yaw_td)
     v_des = np.asarray(v_des_w, dtype=float)[..., :2]
     hip = np.asarray(base_pos_w, dtype=float)[..., :2] + v_des * np.asarray(t_td)[..., None] + np.stack(
