@@ -7,6 +7,7 @@
     python benchmarks/bench_mpc.py --variant '{"v_max": 2.0}' --eval-track 60cw --eval-episodes 8
                                                   # a config variant through the eval (issue #11)
     python benchmarks/bench_mpc.py --plan-bounds  # planned track durations under wider limits (issue #11)
+    python benchmarks/bench_mpc.py --spin         # trot straight while the body yaws: the foothold fix (~1 min)
 
 ``--variant JSON``: ``MPCControllerConfig`` fields to override (``"mpc"``/``"gait"``/``"swing"``: dicts of
 ``MPCConfig``/``GaitConfig``/``SwingConfig`` fields), evaluated in this process with ``evaluate`` (one core) on
@@ -21,6 +22,12 @@ yaw rate, the speed × yaw-rate bound C and the corner-speed scale raised togeth
 5.5-s bar. The evaluation's time is the plan's minus the early credit of the direct switch (the shipped
 plans are 0.3–0.8 s longer than the measured means at (0.2 m, 30°)(0.5 m, 60°)), so a limit set whose plan
 is well above the bar cannot meet it however well the robot tracks it.
+
+``--spin``: the shipped MPC on world-frame constant-velocity references (``TwistReference(frame="world")``:
+the base goes straight while the heading turns, so no centripetal force is needed), 3.5 s, eight envs at once on
+floors of μ 0.60, 0.62, 0.65, 0.70, 0.75, 0.80, 0.90, 1.0 (no other randomization), for several (speed, yaw rate)
+pairs; falls out of eight, with the foothold's turning term as shipped (½ (h/g) v × ω) and, in the same run, as it
+read before 2026-12-18 (½ √(h/g) v × ω, patched in for the reference), all else shipped.
 
 ``--batch``: the batched ``mpc`` at B = 1, 16, 64, 256 envs (one ``EpisodeBatch`` of 60cw episodes,
 ``--batch-seconds`` simulated seconds, one core: one physics thread, one QP thread, as in the
@@ -85,6 +92,63 @@ def run_twist(vx: float, yaw_rate: float, seconds: float):
             break
     cpu, wall = time.process_time() - c0, time.perf_counter() - w0
     return np.array(log), ctrl, fell, cpu, wall
+
+
+SPIN_CASES = ((1.0, 1.0), (1.5, 1.0), (1.5, 1.5), (2.0, 1.0), (2.0, 1.5), (1.0, 2.5))  # (m/s, rad/s)
+SPIN_FRICTIONS = (0.6, 0.62, 0.65, 0.7, 0.75, 0.8, 0.9, 1.0)
+
+
+def _prefix_foothold(nominal_b, base_pos_w, yaw, v_w, v_des_w, yaw_rate_des, t_td, t_stance, height, cfg,
+                     ground_z=0.0):
+    """The shipped foothold with the turning term as it read before 2026-12-18, ½ √(h/g) v × ω instead of
+    ½ (h/g) v × ω (the difference added after the shipped ``max_reach`` clip), for --spin's reference."""
+    from smoothturn.controllers.mpc.swing import raibert_foothold
+
+    out = raibert_foothold(nominal_b, base_pos_w, yaw, v_w, v_des_w, yaw_rate_des, t_td, t_stance, height, cfg,
+                           ground_z)
+    v = np.asarray(v_w, dtype=float)[..., :2]
+    k = 0.5 * (np.sqrt(height / 9.81) - height / 9.81) * np.asarray(yaw_rate_des, dtype=float)
+    out[..., :2] += np.stack([v[..., 1] * k, -v[..., 0] * k], -1)
+    return out
+
+
+def run_spin(v: float, w: float, prefix: bool, seconds: float = 3.5) -> int:
+    """Falls of len(SPIN_FRICTIONS) envs on a world-frame straight line at ``v`` m/s, the body yawing at ``w`` rad/s."""
+    from smoothturn.controllers.mpc import controller as mpc_controller
+    from smoothturn.sim import Randomization
+
+    B = len(SPIN_FRICTIONS)
+    ctrl = MPCController(MPCControllerConfig(always_trot=True))
+    sim = Simulation(B, SimConfig(dt=0.005, decimation=1, nthread=1), Randomization(), seed=0)
+    st = sim.reset()
+    for i, f in enumerate(SPIN_FRICTIONS):
+        sim._set_env_params(i, f, 0.0)
+    g = np.zeros((B, 1, 3))
+    cm = Commands(g, g, np.ones(B, int), np.zeros(B, int), np.full(B, 99.0), np.full(B, 99.0))
+    ctrl.reset(None, cm, st)
+    ctrl.set_planner(TwistReference(v, 0.0, w, ramp=0.75, frame="world"))
+    shipped = mpc_controller.raibert_foothold
+    fell = np.zeros(B, dtype=bool)
+    try:
+        if prefix:
+            mpc_controller.raibert_foothold = _prefix_foothold
+        for _ in range(int(round(seconds / ctrl.control_dt))):
+            st = sim.step(ctrl.act(st, cm))
+            fell |= st.fallen
+    finally:
+        mpc_controller.raibert_foothold = shipped
+    return int(fell.sum())
+
+
+def bench_spin() -> dict:
+    out = {}
+    print(f"straight line, body yawing (world-frame twist, 3.5 s, {len(SPIN_FRICTIONS)} floors μ 0.6–1.0): falls")
+    for v, w in SPIN_CASES:
+        fixed, before = run_spin(v, w, False), run_spin(v, w, True)
+        out[f"{v}_{w}"] = dict(speed=v, yaw_rate=w, falls=fixed, falls_prefix_term=before)
+        print(f"  {v:.1f} m/s, {w:.1f} rad/s (v·ω {v * w:.2f}): shipped term {fixed} / {len(SPIN_FRICTIONS)}; "
+              f"pre-2026-12-18 term ½ √(h/g) v×ω: {before} / {len(SPIN_FRICTIONS)}")
+    return out
 
 
 def cost_per_env_second(make_ctrl, B: int, seconds: float, nthread: int):
@@ -218,8 +282,15 @@ def main(argv=None) -> int:
     ap.add_argument("--stop", action="store_true", help="--variant with the stop-and-go planner (mpc-stop)")
     ap.add_argument("--plan-bounds", action="store_true", help="planned paper-track durations under wider "
                     "limits (and nothing else); see the module docstring")
+    ap.add_argument("--spin", action="store_true", help="trot straight while the body yaws, shipped foothold "
+                    "against the pre-fix one (and nothing else); see the module docstring")
     args = ap.parse_args(argv)
     out = {}
+    if args.spin:
+        out["spin"] = bench_spin()
+        if args.json:
+            print(json.dumps(out))
+        return 0
     if args.plan_bounds:
         out["plan_bounds"] = bench_plan_bounds()
         if args.json:

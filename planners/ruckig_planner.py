@@ -585,10 +585,10 @@ class LookaheadPlanner:
     ``sample(t)`` / ``sample_horizon(t)`` for the controller. ``k`` is the index of the goal the
     robot is currently heading to (e.g. from the task's GoalTracker). A replan happens when ``k``
     changes or the tracking error exceeds ``replan_error`` (m, planar) or ``replan_yaw_error``
-    (rad). With the error past those bounds it starts from the measured position and velocity,
-    otherwise from the reference's state (the reference stays continuous and the trot's sway in
-    the measured velocity and yaw rate does not enter the plan); always with the reference's
-    acceleration.
+    (rad). It starts from the reference's state (the reference stays continuous and the trot's sway
+    in the measured velocity and yaw rate does not enter the plan), except that the position and
+    velocity come from the measured state when the position error is past its bound, and the
+    heading and yaw rate when the heading error is; always with the reference's acceleration.
 
     Missed goal: when ``miss_grace`` s have passed after goal k's planned pass time and the task
     still reports k, the planner replans to goal k alone, reached at rest, and holds there until
@@ -682,11 +682,17 @@ class LookaheadPlanner:
         if reason is None or k >= n:  # all goals reached: keep the plan, which ends at rest
             return False
         ref = traj.at_time(t) if ref_now is None else ref_now
-        if big:  # from the measured state, yaw continuous with the reference
-            start = state.copy()
+        # from the reference (no jump, no measured trot sway), except on the axes that diverged: the
+        # position and velocity from the measured state when the position error is large, the
+        # heading and yaw rate when the heading error is. A position replan that restarted the yaw
+        # from the measured heading and the trot's momentary yaw rate made the heading reference
+        # jump by up to 30° and threw the robot over (docs/benchmarks.md)
+        start = np.concatenate([ref.pos, ref.vel])
+        if e_xy > self.config.replan_error:
+            start[[0, 1, 3, 4]] = state[[0, 1, 3, 4]]
+        if e_yaw > self.config.replan_yaw_error:  # yaw continuous with the reference
             start[2] = ref.pos[2] + float(wrap_to_pi(state[2] - ref.pos[2]))
-        else:  # the robot tracks: continue from the reference (no jump, no measured trot sway)
-            start = np.concatenate([ref.pos, ref.vel])
+            start[5] = state[5]
         self.trajectory = self._plan(start, k, t, ref.acc)
         self.replan_count += 1
         self.last_replan_reason = reason

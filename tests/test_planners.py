@@ -390,3 +390,32 @@ def test_unknown_ruckig_result_is_a_planner_error(monkeypatch):
     monkeypatch.setattr(rp, "Ruckig", Broken)
     with pytest.raises(PlannerError, match="unknown result"):
         plan_through_goals(START, TRACKS["90ccw"])
+
+
+def test_position_replan_keeps_the_reference_heading():
+    """A replan for a large position error takes position and velocity from the measured state but the
+    heading and yaw rate from the reference (the trot's momentary yaw rate once made the heading reference
+    jump by ~30° and the MPC fell); a large heading error takes the measured heading and yaw rate."""
+    planner = LookaheadPlanner()
+    planner.reset(TRACKS["150zigzag"], START)
+    t = planner.trajectory.segment_end_times[0] + 0.3  # turning toward goal 2
+    planner.update(t, follow(planner, t), 1)
+    ref = planner.sample(t)
+    assert abs(ref.vel[2]) > 0.1  # the heading is turning here
+    state = follow(planner, t)
+    state[:2] += [0.4, -0.2]  # far off the path
+    state[3:5] *= 0.5
+    state[2] += 0.1  # a little off in heading, with the trot's sway in the yaw rate
+    state[5] = ref.vel[2] + 1.5
+    assert planner.update(t, state, 1) and planner.last_replan_reason == "tracking_error"
+    after = planner.sample(t)
+    np.testing.assert_allclose(after.pos[:2], state[:2], atol=1e-9)
+    np.testing.assert_allclose(after.vel[:2], state[3:5], atol=1e-9)
+    np.testing.assert_allclose([after.pos[2], after.vel[2]], [ref.pos[2], ref.vel[2]], atol=1e-9)
+    # a large heading error: the measured heading and yaw rate
+    state = follow(planner, t + 0.1)
+    state[2] += 0.8
+    state[5] += 0.7
+    assert planner.update(t + 0.1, state, 1)
+    after = planner.sample(t + 0.1)
+    np.testing.assert_allclose([after.pos[2], after.vel[2]], [state[2], state[5]], atol=1e-9)
