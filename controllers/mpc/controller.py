@@ -3,7 +3,7 @@
 ``MPCController`` is batched (``batched = True``): one ``act`` call computes the motor commands of
 every env of an evaluation batch, and the evaluation steps them in the same ``mujoco.rollout`` as
 the policies. One call per 5 ms (200 Hz leg control, ``control_dt`` 0.005); the MPC is solved every
-``mpc_every`` calls (default 6 → 33 Hz, its step ``MPCConfig.dt`` = 0.03 s, horizon 10 = 0.3 s).
+``mpc_every`` calls (default 5 → 40 Hz, its step ``MPCConfig.dt`` = 0.025 s, horizon 12 = 0.3 s).
 Between solves each env's stance forces follow its solved force sequence in time.
 
 Per call, vectorized over envs (and legs):
@@ -312,7 +312,15 @@ class MPCController(Controller):
                     if commands is not None and hasattr(planner, "update"):
                         k = int(commands.k[e])
                         if isinstance(planner, LookaheadPlanner):  # it can reuse the sample at t
-                            replanned = planner.update(t, planar[e], k,
+                            # the MPC tracks the previewed heading, so the robot's heading leads the
+                            # planner's by the preview's lead; judge (and replan) the heading net of it
+                            # (at 3 rad/s a 0.15-s lead is 0.45 rad, near replan_yaw_error)
+                            seen = planar[e].copy()
+                            lead = self._yaw_lead(planner, t, ref)
+                            if lead is not None:
+                                seen[2] -= lead[0]
+                                seen[5] -= lead[1]
+                            replanned = planner.update(t, seen, k,
                                                        ref_now=Reference(ref.pos[0], ref.vel[0], ref.acc[0]))
                         else:
                             replanned = planner.update(t, planar[e], k) is not False
@@ -351,6 +359,18 @@ class MPCController(Controller):
                 self.ref_hold[e] = state.pose_w[e]
             self.ref_pos[e] = self.ref_hold[e]
             self.ref_vel[e] = 0.0
+
+    def _yaw_lead(self, planner, t: float, ref) -> tuple[float, float] | None:
+        """(heading, yaw rate) by which the previewed yaw reference leads the planner's at ``t`` (None: no preview)."""
+        cfg = self.cfg
+        traj = getattr(planner, "trajectory", None)
+        if cfg.yaw_preview <= 0 or traj is None:
+            return None
+        ty = t + cfg.yaw_preview
+        if cfg.preview_stops_at_goal and t <= float(traj.segment_end_times[0]):
+            ty = min(ty, float(traj.segment_end_times[0]))
+        ahead = traj.sample([ty])
+        return float(ahead.pos[0, 2] - ref.pos[0, 2]), float(ahead.vel[0, 2] - ref.vel[0, 2])
 
     def _act(self, state: RobotState, commands: Commands | None):
         cfg = self.cfg

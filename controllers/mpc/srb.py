@@ -95,7 +95,7 @@ def project_to_cone(f: np.ndarray, mu: float, cone: str = "box") -> np.ndarray:
 
 @dataclass(frozen=True)
 class MPCConfig:
-    """Convex MPC settings (defaults: horizon 10 × 0.03 s = 0.3 s, one trot period)."""
+    """Convex MPC settings (defaults: horizon 12 × 0.025 s = 0.3 s, one or more trot periods)."""
 
     horizon: int = 12  #: number of steps N (12 × 0.025 s = 0.3 s; 10 × 0.03 s before 2026-12-18)
     dt: float = 0.025  #: step [s]

@@ -7,7 +7,7 @@ batched kinematics, condensing and commands with, and as the unbatched baseline 
 ``benchmarks/bench_mpc.py``. It is not registered.
 
 One ``act`` call per 5 ms (200 Hz leg control, ``control_dt`` 0.005); the MPC is solved every
-``mpc_every`` calls (default 6 → 33 Hz, its step ``MPCConfig.dt`` = 0.03 s, horizon 10 = 0.3 s).
+``mpc_every`` calls (default 5 → 40 Hz, its step ``MPCConfig.dt`` = 0.025 s, horizon 12 = 0.3 s).
 Between solves the stance forces follow the solved force sequence in time.
 
 Per call:
