@@ -73,7 +73,9 @@ class MPCControllerConfig:
     v_max: float = 3.0  #: planner planar speed limit [m/s]
     a_max: float = 5.0  #: planner planar acceleration limit [m/s²] (the trot reaches ~4; replans absorb the lag)
     yaw_rate_max: float = 3.0  #: planner yaw rate limit [rad/s]
-    yaw_acc_max: float = 12.0  #: planner yaw acceleration limit [rad/s²]
+    #: planner yaw acceleration limit [rad/s²]: 8 (12 fell in 4 of 320 random six-goal episodes, 8 in 3;
+    #: the falls are spins at ~3 rad/s on the spot at sharp corners)
+    yaw_acc_max: float = 8.0
     #: planner corner speed ``v_max cos(turn/2)^corner_exponent`` at a goal (PlannerConfig)
     corner_exponent: float = 1.0
     #: corner speeds scale with min(v_max, corner_v_max) (1.6 until 2026-12-18, when the 60° corners
