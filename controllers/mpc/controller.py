@@ -68,8 +68,9 @@ class MPCControllerConfig:
     #: speed × yaw-rate bound of 1.35 m·rad/s² until 2026-12-18, because the trot fell when the body
     #: yawed at speed. That was a foothold bug (swing.py: the turning term was √(g/h) ≈ 5.7× too
     #: large), not the trot. With it fixed, the diamond friction cone, faster gait and tracking
-    #: gains, the limits below ran the 16 paper-track cells and the random six-goal tracks without
-    #: a fall (docs/benchmarks.md, "The foothold bug and what it unlocked").
+    #: gains, the limits below run the paper tracks in 4.18–5.47 s (was 6.44–8.75) with 3 falls in
+    #: 1024 64-episode-grid episodes (was 0) and 0.9 % on the random six-goal tracks (as before;
+    #: docs/benchmarks.md, "The foothold bug and what it unlocked").
     v_max: float = 3.0  #: planner planar speed limit [m/s]
     a_max: float = 5.0  #: planner planar acceleration limit [m/s²] (the trot reaches ~4; replans absorb the lag)
     yaw_rate_max: float = 3.0  #: planner yaw rate limit [rad/s]

@@ -14,7 +14,7 @@ gain). The offset from the hip is clipped to ``max_reach`` m.
 That term once read ½ √(h/g) (v × ω_des), a length per second, not a length: 5.7× too large at
 h = 0.30 m (0.20 m sideways at 1.5 m/s and 1.5 rad/s). It threw the feet outward whenever the
 body yawed while moving, and was why the trot fell at speed × yaw rate above ~1.5 m·rad/s²
-(docs/benchmarks.md, "The foothold bug").
+(docs/benchmarks.md, "The foothold bug and what it unlocked").
 
 Swing: horizontal cubic Bézier (control points p0, p0, pf, pf: zero velocity at both ends),
 vertical two cubic Béziers up to ``apex`` above the higher end and down again.
@@ -39,7 +39,7 @@ class SwingConfig:
     kp: tuple = (500.0, 500.0, 400.0)  #: Cartesian stiffness [N/m] (x, y, z)
     kd: tuple = (12.0, 12.0, 10.0)  #: Cartesian damping [N·s/m]
     #: extra joint damping on swing legs toward the swing's joint velocity, applied every physics step
-    #: [N·m·s/rad]. 2.0 (was 0.5): the feet keep up with 0.1-s swings at 2.5 m/s (docs/benchmarks.md)
+    #: [N·m·s/rad]. 2.0 (was 0.5): the 0.1-s swings of the fast gait keep up (docs/benchmarks.md, issue #11)
     joint_kd: float = 2.0
 
     def __post_init__(self):  # lists (JSON, TOML) become tuples, so that the config hashes
