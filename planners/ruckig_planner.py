@@ -675,8 +675,8 @@ class LookaheadPlanner:
         else:
             reason = None
         e_xy, e_yaw = self.tracking_error(t, state, ref_now)
-        big = e_xy > self.config.replan_error or e_yaw > self.config.replan_yaw_error
-        if reason is None and big:
+        off_path, off_heading = e_xy > self.config.replan_error, e_yaw > self.config.replan_yaw_error
+        if reason is None and (off_path or off_heading):
             reason = "tracking_error"
         self.goal_index = k
         if reason is None or k >= n:  # all goals reached: keep the plan, which ends at rest
@@ -688,9 +688,9 @@ class LookaheadPlanner:
         # from the measured heading and the trot's momentary yaw rate made the heading reference
         # jump by up to 30° and threw the robot over (docs/benchmarks.md)
         start = np.concatenate([ref.pos, ref.vel])
-        if e_xy > self.config.replan_error:
+        if off_path:
             start[[0, 1, 3, 4]] = state[[0, 1, 3, 4]]
-        if e_yaw > self.config.replan_yaw_error:  # yaw continuous with the reference
+        if off_heading:  # yaw continuous with the reference
             start[2] = ref.pos[2] + float(wrap_to_pi(state[2] - ref.pos[2]))
             start[5] = state[5]
         self.trajectory = self._plan(start, k, t, ref.acc)

@@ -334,11 +334,7 @@ class MPCController(Controller):
                     if cfg.yaw_preview > 0 and cfg.preview_stops_at_goal and traj is not None:
                         # heading leads the planner's yaw, but not past the current goal's heading
                         # before its pass time (the direct switch wants that heading at the goal)
-                        tau = t + dt * np.arange(N + 1)
-                        t_goal = float(traj.segment_end_times[0])
-                        ty = tau + cfg.yaw_preview
-                        ty = np.where(tau <= t_goal, np.minimum(ty, t_goal), ty)
-                        ahead = traj.sample(ty)
+                        ahead = traj.sample(self._preview_times(traj, t + dt * np.arange(N + 1)))
                         pos[:, 2] = ahead.pos[:, 2]
                         vel[:, 2] = ahead.vel[:, 2]
                     elif cfg.yaw_preview > 0:  # heading leads the planner's yaw (see config)
@@ -363,16 +359,21 @@ class MPCController(Controller):
             self.ref_pos[e] = self.ref_hold[e]
             self.ref_vel[e] = 0.0
 
+    def _preview_times(self, traj, tau: np.ndarray) -> np.ndarray:
+        """Times at which the heading reference samples ``traj`` for times ``tau``: ``yaw_preview`` ahead, but
+        (``preview_stops_at_goal``) not past the current goal's pass time before it."""
+        ty = tau + self.cfg.yaw_preview
+        if self.cfg.preview_stops_at_goal:
+            t_goal = float(traj.segment_end_times[0])
+            ty = np.where(tau <= t_goal, np.minimum(ty, t_goal), ty)
+        return ty
+
     def _yaw_lead(self, planner, t: float, ref) -> tuple[float, float] | None:
         """(heading, yaw rate) by which the previewed yaw reference leads the planner's at ``t`` (None: no preview)."""
-        cfg = self.cfg
         traj = getattr(planner, "trajectory", None)
-        if cfg.yaw_preview <= 0 or traj is None:
+        if self.cfg.yaw_preview <= 0 or traj is None:
             return None
-        ty = t + cfg.yaw_preview
-        if cfg.preview_stops_at_goal and t <= float(traj.segment_end_times[0]):
-            ty = min(ty, float(traj.segment_end_times[0]))
-        ahead = traj.sample([ty])
+        ahead = traj.sample(self._preview_times(traj, np.array([t])))
         return float(ahead.pos[0, 2] - ref.pos[0, 2]), float(ahead.vel[0, 2] - ref.vel[0, 2])
 
     def _act(self, state: RobotState, commands: Commands | None):
