@@ -7,7 +7,7 @@
     python benchmarks/bench_mpc.py --variant '{"v_max": 2.0}' --eval-track 60cw --eval-episodes 8
                                                   # a config variant through the eval (issue #11)
     python benchmarks/bench_mpc.py --plan-bounds  # planned track durations under wider limits (issue #11)
-    python benchmarks/bench_mpc.py --spin         # trot straight while the body yaws: the foothold fix (~1 min)
+    python benchmarks/bench_mpc.py --spin         # trot straight while the body yaws: the foothold fix (~30 s)
 
 ``--variant JSON``: ``MPCControllerConfig`` fields to override (``"mpc"``/``"gait"``/``"swing"``: dicts of
 ``MPCConfig``/``GaitConfig``/``SwingConfig`` fields), evaluated in this process with ``evaluate`` (one core) on
@@ -102,12 +102,12 @@ def _prefix_foothold(nominal_b, base_pos_w, yaw, v_w, v_des_w, yaw_rate_des, t_t
                      ground_z=0.0):
     """The shipped foothold with the turning term as it read before 2026-12-18, ½ √(h/g) v × ω instead of
     ½ (h/g) v × ω (the difference added after the shipped ``max_reach`` clip), for --spin's reference."""
-    from smoothturn.controllers.mpc.swing import raibert_foothold
+    from smoothturn.controllers.mpc.swing import GRAVITY, raibert_foothold
 
     out = raibert_foothold(nominal_b, base_pos_w, yaw, v_w, v_des_w, yaw_rate_des, t_td, t_stance, height, cfg,
                            ground_z)
     v = np.asarray(v_w, dtype=float)[..., :2]
-    k = 0.5 * (np.sqrt(height / 9.81) - height / 9.81) * np.asarray(yaw_rate_des, dtype=float)
+    k = 0.5 * (np.sqrt(height / GRAVITY) - height / GRAVITY) * np.asarray(yaw_rate_des, dtype=float)
     out[..., :2] += np.stack([v[..., 1] * k, -v[..., 0] * k], -1)
     return out
 
