@@ -8,6 +8,7 @@
                                                   # a config variant through the eval (issue #11)
     python benchmarks/bench_mpc.py --plan-bounds  # planned track durations under wider limits (issue #11)
     python benchmarks/bench_mpc.py --spin         # trot straight while the body yaws: the foothold fix (~30 s)
+    python benchmarks/bench_mpc.py --falls        # the grid episodes that fell: height weight 500 vs 200 (~25 s)
 
 ``--variant JSON``: ``MPCControllerConfig`` fields to override (``"mpc"``/``"gait"``/``"swing"``: dicts of
 ``MPCConfig``/``GaitConfig``/``SwingConfig`` fields), evaluated in this process with ``evaluate`` (one core) on
@@ -28,6 +29,12 @@ the base goes straight while the heading turns, so no centripetal force is neede
 floors of μ 0.60, 0.62, 0.65, 0.70, 0.75, 0.80, 0.90, 1.0 (no other randomization), for several (speed, yaw rate)
 pairs; falls out of eight, with the foothold's turning term as shipped (½ (h/g) v × ω) and, in the same run, as it
 read before 2026-12-18 (½ √(h/g) v × ω, patched in for the reference), all else shipped.
+
+``--falls``: the six episode runs that fell in the 64-episode grid at 98a9a09 (``smoothturn eval --controller mpc
+--controller mpc-stop --episodes 64 --seed 0``: 9 falls counted per cell; an episode falls in both cells of the
+two (0.2 m, 30°) settings when the stop thresholds do not matter), each run with the shipped MPC and, in the same
+run, with the height weight it had then (``q_weights`` z 200 instead of 500), all else shipped: outcome, time and
+the base's peak height (reference 0.30 m). Every one of those falls came after the base had risen to ~0.40 m.
 
 ``--batch``: the batched ``mpc`` at B = 1, 16, 64, 256 envs (one ``EpisodeBatch`` of 60cw episodes,
 ``--batch-seconds`` simulated seconds, one core: one physics thread, one QP thread, as in the
@@ -229,6 +236,45 @@ def bench_variant(overrides: dict, tracks, threshold: str, episodes: int, stop: 
     return {"variant": overrides, "cells": rows, "sr": 100 * ok / n, "fr": 100 * fell / n}
 
 
+#: (controller, track, episode, thresholds) of every fall in the 64-episode grid at 98a9a09 (``--falls``)
+GRID_FALLS = (("mpc", "60cw", 34, "0.2,30,0.5,60"), ("mpc", "150zigzag", 28, "0.1,5,0.5,60"),
+              ("mpc-stop", "120zigzag", 10, "0.1,5,0.5,60"), ("mpc-stop", "150zigzag", 15, "0.2,30,0.5,60"),
+              ("mpc-stop", "150zigzag", 39, "0.2,30,0.5,60"), ("mpc-stop", "90ccw", 59, "0.1,5,0.5,60"))
+
+
+def bench_falls() -> dict:
+    """The grid's falling episodes with the shipped height weight and with the one before (see the docstring)."""
+    from dataclasses import replace
+
+    from smoothturn.eval.runner import EpisodeBatch
+    from smoothturn.task import Thresholds
+    from smoothturn.tracks import load_track
+
+    shipped = MPCControllerConfig()
+    q_old = list(shipped.mpc.q_weights)
+    q_old[5] = 200.0
+    configs = (("shipped (z 500)", shipped), ("z 200 (before)", replace(shipped, mpc=replace(shipped.mpc, q_weights=q_old))))
+    rows = []
+    print(f"{'episode':40s}" + "".join(f"{label:>34s}" for label, _ in configs))
+    for name, track, ep, th in GRID_FALLS:
+        line = f"{name} {track} #{ep} ({th})".ljust(40)
+        row = {"controller": name, "track": track, "episode": ep, "thresholds": th}
+        for label, cfg in configs:
+            b = EpisodeBatch(MPCController(cfg, stop_and_go=name == "mpc-stop"), load_track(track),
+                             Thresholds.parse(th), [ep], 0, 10.0)
+            peak = [0.0]
+            b.run(lambda bb: peak.__setitem__(0, max(peak[0], float(bb.state.base_pos_w[0, 2]))))
+            r = b.records()[0]
+            row[label] = {"outcome": r["outcome"], "time": r["time"], "peak_height": peak[0]}
+            line += f"{r['outcome']:>14s} {r['time']:5.2f} s, peak {peak[0]:.3f} m"
+        rows.append(row)
+        print(line)
+    for label, _ in configs:
+        n = sum(r[label]["outcome"] == "fall" for r in rows)
+        print(f"{label}: {n} of {len(rows)} fell; peak height {max(r[label]['peak_height'] for r in rows):.3f} m")
+    return {"rows": rows}
+
+
 #: limit sets of ``--plan-bounds``: (label, MPCControllerConfig overrides)
 PLAN_BOUND_VARIANTS = (
     ("shipped", {}),
@@ -284,8 +330,15 @@ def main(argv=None) -> int:
                     "limits (and nothing else); see the module docstring")
     ap.add_argument("--spin", action="store_true", help="trot straight while the body yaws, shipped foothold "
                     "against the pre-fix one (and nothing else); see the module docstring")
+    ap.add_argument("--falls", action="store_true", help="the grid's falling episodes, height weight 500 against "
+                    "200 (and nothing else); see the module docstring")
     args = ap.parse_args(argv)
     out = {}
+    if args.falls:
+        out["falls"] = bench_falls()
+        if args.json:
+            print(json.dumps(out))
+        return 0
     if args.spin:
         out["spin"] = bench_spin()
         if args.json:

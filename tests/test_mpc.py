@@ -342,6 +342,27 @@ def test_trots_straight_while_the_body_spins():
     assert yaw_ref > 4.0 and abs(wrap_to_pi(st.yaw[0] - yaw_ref)) < 0.3
 
 
+def test_base_stays_low_when_accelerating_hard():
+    """60cw episode 34 of the eval (floor μ 0.86) accelerates to ~2.7 m/s at 5 m/s². The diamond cone
+    then needs f_z near m g for the push, and with a height weight of 200 the MPC let the base rise to
+    0.41 m (legs near straight) and the robot fell at 1.93 s; with the shipped 500 it stays below 0.37 m."""
+    from smoothturn.eval.runner import EpisodeBatch
+    from smoothturn.task import Thresholds
+    from smoothturn.tracks import load_track
+
+    ctrl = MPCController()
+    b = EpisodeBatch(ctrl, load_track("60cw"), Thresholds.parse("0.2,30,0.5,60"), [34], 0, 10.0)
+    peak, speed = [0.0], [0.0]
+
+    def watch(bb):
+        peak[0] = max(peak[0], float(bb.state.base_pos_w[0, 2]))
+        speed[0] = max(speed[0], float(bb.state.planar_speed[0]))
+    b.run(watch)
+    assert b.records()[0]["outcome"] == "success"
+    assert speed[0] > 2.3  # it did go fast
+    assert peak[0] < ctrl.cfg.base_height + 0.075
+
+
 def test_foothold_turning_term_is_the_pendulum_offset():
     """The turning term of the Raibert foothold is a length, ½ (h/g) |v| ω (MIT's Cheetah controller),
     outside the turn, and proportional to the height h (not √h)."""

@@ -110,8 +110,12 @@ class MPCConfig:
     fz_min: float = 0.0  #: minimum normal force on a stance foot [N]
     fz_max: float = 180.0  #: maximum normal force [N] (150 before 2026-12-18)
     #: state weights for (roll, pitch, yaw, x, y, z, ωx, ωy, ωz, vx, vy, vz); xy 40 and v_xy 20 (were
-    #: 20 and 5) track the faster references of 2026-12-18
-    q_weights: tuple = (50.0, 50.0, 30.0, 40.0, 40.0, 200.0, 1.0, 1.0, 1.0, 20.0, 20.0, 1.0)
+    #: 20 and 5) track the faster references of 2026-12-18. Height 500 (was 200): at 5 m/s² the
+    #: diamond cone needs f_z ≥ m a / μ ≈ 0.93 m g, so tracking the acceleration (and the position
+    #: error on top of it) pushes the base up; with 200 the MPC traded height for it and the base rose
+    #: to 0.40 m (legs near straight) before each of the 9 falls of the 64-episode grid at 98a9a09.
+    #: With 500 it peaks at 0.34–0.37 m on those episodes and none falls (docs/benchmarks.md).
+    q_weights: tuple = (50.0, 50.0, 30.0, 40.0, 40.0, 500.0, 1.0, 1.0, 1.0, 20.0, 20.0, 1.0)
     alpha: float = 1e-5  #: force regularization
     #: proxsuite absolute tolerance (primal residual in N). 1e-4 N was far below what matters and,
     #: with H's eigenvalues spanning 1e-5…5, made proxsuite stall and report PRIMAL_INFEASIBLE.
