@@ -33,8 +33,9 @@ read before 2026-12-18 (½ √(h/g) v × ω, patched in for the reference), all 
 ``--falls``: the six episode runs that fell in the 64-episode grid at 98a9a09 (``smoothturn eval --controller mpc
 --controller mpc-stop --episodes 64 --seed 0``: 9 falls counted per cell; an episode falls in both cells of the
 two (0.2 m, 30°) settings when the stop thresholds do not matter), each run with the shipped MPC and, in the same
-run, with the height weight it had then (``q_weights`` z 200 instead of 500), all else shipped: outcome, time and
-the base's peak height (reference 0.30 m). Every one of those falls came after the base had risen to ~0.40 m.
+run, with the height weight it had then (``q_weights`` z 200 instead of 500), all else shipped, and with
+``--variant JSON`` if given: outcome, time and the base's peak height (reference 0.30 m). Every one of those falls
+came after the base had risen to ~0.40 m.
 
 ``--batch``: the batched ``mpc`` at B = 1, 16, 64, 256 envs (one ``EpisodeBatch`` of 60cw episodes,
 ``--batch-seconds`` simulated seconds, one core: one physics thread, one QP thread, as in the
@@ -207,18 +208,24 @@ def bench_batch(seconds: float, sizes=(1, 16, 64, 256)) -> dict:
     return out
 
 
-def bench_variant(overrides: dict, tracks, threshold: str, episodes: int, stop: bool) -> dict:
-    """SR, FR, mean time per cell of an ``MPCControllerConfig`` variant (see the module docstring)."""
+def variant_config(overrides: dict) -> MPCControllerConfig:
+    """The shipped ``MPCControllerConfig`` with ``overrides`` (``"mpc"``/``"gait"``/``"swing"``: dicts of fields)."""
     from dataclasses import replace
 
-    from smoothturn.controllers.mpc import GaitConfig, MPCConfig, MPCController, MPCControllerConfig
+    from smoothturn.controllers.mpc import GaitConfig, MPCConfig
     from smoothturn.controllers.mpc.swing import SwingConfig
-    from smoothturn.eval.runner import evaluate
 
     ov = dict(overrides)
     mpc_ov, gait_ov, swing_ov = ov.pop("mpc", {}), ov.pop("gait", {}), ov.pop("swing", {})
-    cfg = MPCControllerConfig(**ov, mpc=replace(MPCConfig(), **mpc_ov), gait=replace(GaitConfig(), **gait_ov),
-                              swing=replace(SwingConfig(), **swing_ov))
+    return MPCControllerConfig(**ov, mpc=replace(MPCConfig(), **mpc_ov), gait=replace(GaitConfig(), **gait_ov),
+                               swing=replace(SwingConfig(), **swing_ov))
+
+
+def bench_variant(overrides: dict, tracks, threshold: str, episodes: int, stop: bool) -> dict:
+    """SR, FR, mean time per cell of an ``MPCControllerConfig`` variant (see the module docstring)."""
+    from smoothturn.eval.runner import evaluate
+
+    cfg = variant_config(overrides)
     t0 = time.time()
     res = evaluate([MPCController(cfg, stop_and_go=stop)], tracks=list(tracks), thresholds=[threshold],
                    episodes=episodes, jobs=1, progress=False, plots=False)
@@ -242,8 +249,8 @@ GRID_FALLS = (("mpc", "60cw", 34, "0.2,30,0.5,60"), ("mpc", "150zigzag", 28, "0.
               ("mpc-stop", "150zigzag", 39, "0.2,30,0.5,60"), ("mpc-stop", "90ccw", 59, "0.1,5,0.5,60"))
 
 
-def bench_falls() -> dict:
-    """The grid's falling episodes with the shipped height weight and with the one before (see the docstring)."""
+def bench_falls(variant: dict | None = None) -> dict:
+    """The grid's falling episodes with the shipped height weight, the one before and ``variant`` (see the docstring)."""
     from dataclasses import replace
 
     from smoothturn.eval.runner import EpisodeBatch
@@ -253,7 +260,9 @@ def bench_falls() -> dict:
     shipped = MPCControllerConfig()
     q_old = list(shipped.mpc.q_weights)
     q_old[5] = 200.0
-    configs = (("shipped (z 500)", shipped), ("z 200 (before)", replace(shipped, mpc=replace(shipped.mpc, q_weights=q_old))))
+    configs = [("shipped (z 500)", shipped), ("z 200 (before)", replace(shipped, mpc=replace(shipped.mpc, q_weights=q_old)))]
+    if variant is not None:
+        configs.append(("--variant", variant_config(variant)))
     rows = []
     print(f"{'episode':40s}" + "".join(f"{label:>34s}" for label, _ in configs))
     for name, track, ep, th in GRID_FALLS:
@@ -331,11 +340,11 @@ def main(argv=None) -> int:
     ap.add_argument("--spin", action="store_true", help="trot straight while the body yaws, shipped foothold "
                     "against the pre-fix one (and nothing else); see the module docstring")
     ap.add_argument("--falls", action="store_true", help="the grid's falling episodes, height weight 500 against "
-                    "200 (and nothing else); see the module docstring")
+                    "200 (and --variant, if given; nothing else); see the module docstring")
     args = ap.parse_args(argv)
     out = {}
     if args.falls:
-        out["falls"] = bench_falls()
+        out["falls"] = bench_falls(json.loads(args.variant) if args.variant is not None else None)
         if args.json:
             print(json.dumps(out))
         return 0
