@@ -68,14 +68,15 @@ class MPCControllerConfig:
     #: speed × yaw-rate bound of 1.35 m·rad/s² until 2026-12-18, because the trot fell when the body
     #: yawed at speed. That was a foothold bug (swing.py: the turning term was √(g/h) ≈ 5.7× too
     #: large), not the trot. With it fixed, the diamond friction cone, faster gait and tracking
-    #: gains, the limits below run the paper tracks in 4.18–5.47 s (was 6.44–8.75) with 3 falls in
-    #: 1024 64-episode-grid episodes (was 0) and 0.9 % on the random six-goal tracks (as before;
-    #: docs/benchmarks.md, "The foothold bug and what it unlocked").
+    #: gains, the limits below run the paper tracks in 4.20–5.40 s (was 6.44–8.75) with, since the
+    #: MPC's height weight went to 500, no fall in the 64-episode grid (seeds 0 and 1) or on the
+    #: random six-goal tracks (docs/benchmarks.md, "The foothold bug and what it unlocked" and
+    #: "No fall on the paper tracks").
     v_max: float = 3.0  #: planner planar speed limit [m/s]
     a_max: float = 5.0  #: planner planar acceleration limit [m/s²] (the trot reaches ~4; replans absorb the lag)
     yaw_rate_max: float = 3.0  #: planner yaw rate limit [rad/s]
-    #: planner yaw acceleration limit [rad/s²]: 8 (12 fell in 4 of 320 random six-goal episodes, 8 in 3;
-    #: the falls are spins at ~3 rad/s on the spot at sharp corners)
+    #: planner yaw acceleration limit [rad/s²]: 8 (with the height weight 200 of then, 12 fell in 4 of
+    #: 320 random six-goal episodes, 8 in 3; with 500, 8 in none)
     yaw_acc_max: float = 8.0
     #: planner corner speed ``v_max cos(turn/2)^corner_exponent`` at a goal (PlannerConfig)
     corner_exponent: float = 1.0
