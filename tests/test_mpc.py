@@ -363,6 +363,45 @@ def test_base_stays_low_when_accelerating_hard():
     assert peak[0] < ctrl.cfg.base_height + 0.075
 
 
+def test_cross_track_feedback_acts_across_the_path_only():
+    """The velocity reference gains ``gain`` × the offset across the reference velocity: nothing for an
+    offset along the path, nothing at rest, all of it for an offset at right angles."""
+    from smoothturn.controllers.mpc.controller import add_cross_track_feedback
+
+    def fed(v_ref, offset, gain=2.0):
+        vel = np.tile([*v_ref, 0.3], (4, 1)).astype(float)
+        add_cross_track_feedback(vel, np.asarray(offset, dtype=float), gain)
+        return vel
+    np.testing.assert_allclose(fed([2.0, 0.0], [0.0, 0.1])[:, :2], np.tile([2.0, 0.2], (4, 1)))
+    np.testing.assert_allclose(fed([2.0, 0.0], [0.3, 0.0])[:, :2], np.tile([2.0, 0.0], (4, 1)))
+    np.testing.assert_allclose(fed([0.1, 0.0], [0.0, 0.1])[:, :2], np.tile([0.1, 0.0], (4, 1)))  # below 0.3 m/s
+    diag = fed([1.0, 1.0], [0.1, 0.0])[0, :2] - [1.0, 1.0]  # across a 45° path: the offset's normal part
+    np.testing.assert_allclose(diag, 2.0 * np.array([0.05, -0.05]))
+    assert np.all(fed([2.0, 0.0], [0.0, 0.1])[:, 2] == 0.3)  # the yaw rate is untouched
+
+
+def test_trot_closes_a_sideways_offset():
+    """Trotting at 1.5 m/s along a line the robot starts 0.15 m beside: with the shipped cross-track
+    feedback the sideways offset after 2 s is under half of what the MPC leaves without it."""
+    from smoothturn.planners import Reference
+
+    class Line:  # along y = 0.15 m (the robot starts near y = 0), speed ramped to 1.5 m/s over 0.75 s
+        def sample_horizon(self, t0, dt, steps):
+            t = t0 + dt * np.arange(steps)
+            v = 1.5 * np.clip(t / 0.75, 0.0, 1.0)
+            x = np.where(t < 0.75, t ** 2, 0.5625 + 1.5 * (t - 0.75))
+            pos = np.stack([x, np.full_like(t, 0.15), np.zeros_like(t)], -1)
+            vel = np.stack([v, np.zeros_like(t), np.zeros_like(t)], -1)
+            return Reference(pos, vel, np.zeros_like(vel))
+
+    def offset(gain):
+        ctrl = MPCController(replace(MPCControllerConfig(always_trot=True), cross_track_gain=gain))
+        st, _, _ = _simulate(ctrl, 2.0, planner=Line())
+        return abs(0.15 - st.base_pos_w[0, 1])
+    with_fb, without = offset(MPCControllerConfig().cross_track_gain), offset(0.0)
+    assert with_fb < 0.5 * without, (with_fb, without)
+
+
 def test_foothold_turning_term_is_the_pendulum_offset():
     """The turning term of the Raibert foothold is a length, ½ (h/g) |v| ω (MIT's Cheetah controller),
     outside the turn, and proportional to the height h (not √h)."""

@@ -97,6 +97,12 @@ class MPCControllerConfig:
     #: the task ends at the last goal, so braking to rest on it only costs time (0.3–0.4 s at 3 m/s)
     run_out: float = 1.0
     max_pos_error: float = 0.25  #: reference position clipped to this distance from the robot [m]
+    #: cross-track feedback [1/s] (:func:`add_cross_track_feedback`): the velocity reference gains this
+    #: times the robot's offset from the reference across the reference velocity. Without it the
+    #: MPC and the Raibert footholds (which follow the velocity reference) left a steady 0.1-m
+    #: sideways offset at 2 m/s, and at (0.1 m, 5°) `mpc` missed the last goal's 0.1 m in up to
+    #: 47 % of the episodes (120zigzag), each miss costing a stop and ~1.5 s (docs/benchmarks.md)
+    cross_track_gain: float = 2.0
     #: the yaw reference is the planner's yaw this many seconds ahead [s]. The planner
     #: time-synchronizes yaw with the position, so after a sharp corner the heading lags the path
     #: and the robot would trot sideways at > 1 m/s; leading the yaw turns it into the new segment.
@@ -119,6 +125,25 @@ class MPCControllerConfig:
     qp_backend: str = "threads"
 
 
+
+
+#: reference speeds below this get no cross-track feedback (no direction to be across) [m/s]
+CROSS_TRACK_MIN_SPEED = 0.3
+
+
+def add_cross_track_feedback(vel: np.ndarray, offset_xy: np.ndarray, gain: float) -> None:
+    """Add ``gain`` × the part of ``offset_xy`` (reference − robot, planar) across the reference velocity
+    ``vel[0, :2]`` to every planar velocity of ``vel (N+1, 3)``, in place; nothing along the path (the
+    position reference is clipped to ``max_pos_error`` there) and nothing below ``CROSS_TRACK_MIN_SPEED``."""
+    if gain <= 0:
+        return
+    v0 = vel[0, :2]
+    speed = float(np.hypot(v0[0], v0[1]))
+    if speed < CROSS_TRACK_MIN_SPEED:
+        return
+    u = v0 / speed
+    d = np.asarray(offset_xy, dtype=float)
+    vel[:, :2] += gain * (d - (d @ u) * u)
 
 
 def rpy_from_matrix(R: np.ndarray) -> np.ndarray:
@@ -346,6 +371,7 @@ class MPCController(Controller):
                             ahead_pos, ahead_vel = ahead.pos, ahead.vel
                         pos[:, 2] = np.asarray(ahead_pos, dtype=float)[:, 2]
                         vel[:, 2] = np.asarray(ahead_vel, dtype=float)[:, 2]
+                    add_cross_track_feedback(vel, pos[0, :2] - planar[e, :2], cfg.cross_track_gain)
                     if not (np.isfinite(pos).all() and np.isfinite(vel).all()):
                         raise FloatingPointError("non-finite reference")
                     self.ref_pos[e], self.ref_vel[e] = pos, vel

@@ -37,7 +37,7 @@ from smoothturn.sim import MotorCommand, RobotState
 from smoothturn.task import wrap_to_pi
 
 from ..base import Commands, Controller, config_fingerprint
-from .controller import MPCControllerConfig, make_planner, mpc_inertia, rpy_from_matrix
+from .controller import MPCControllerConfig, add_cross_track_feedback, make_planner, mpc_inertia, rpy_from_matrix
 from .gait import GaitScheduler
 from .srb import ConvexMPC
 from .swing import raibert_foothold, swing_point
@@ -147,6 +147,7 @@ class UnbatchedMPCController(Controller):
                     ahead = self._planner.sample_horizon(t + self.cfg.yaw_preview, dt, N + 1)
                     pos[:, 2] = np.asarray(ahead.pos, dtype=float)[:, 2]
                     vel[:, 2] = np.asarray(ahead.vel, dtype=float)[:, 2]
+                add_cross_track_feedback(vel, pos[0, :2] - state.base_pos_w[0, :2], self.cfg.cross_track_gain)
                 if np.isfinite(pos).all() and np.isfinite(vel).all():
                     return pos, vel
                 raise FloatingPointError("non-finite reference")
