@@ -9,6 +9,7 @@
     python benchmarks/bench_mpc.py --plan-bounds  # planned track durations under wider limits (issue #11)
     python benchmarks/bench_mpc.py --spin         # trot straight while the body yaws: the foothold fix (~30 s)
     python benchmarks/bench_mpc.py --falls        # the grid episodes that fell: height weight 500 vs 200 (~25 s)
+    python benchmarks/bench_mpc.py --cross-track 16   # (0.1 m, 5°) on the paper tracks, cross-track feedback on/off
 
 ``--variant JSON``: ``MPCControllerConfig`` fields to override (``"mpc"``/``"gait"``/``"swing"``: dicts of
 ``MPCConfig``/``GaitConfig``/``SwingConfig`` fields), evaluated in this process with ``evaluate`` (one core) on
@@ -36,6 +37,11 @@ two (0.2 m, 30°) settings when the stop thresholds do not matter), each run wit
 run, with the height weight it had then (``q_weights`` z 200 instead of 500), all else shipped, and with
 ``--variant JSON`` if given: outcome, time and the base's peak height (reference 0.30 m). Every one of those falls
 came after the base had risen to ~0.40 m.
+
+``--cross-track N``: the four paper tracks at (0.1 m, 5°)(0.5 m, 60°), N episodes per track (seed 0), with the
+shipped ``cross_track_gain`` and, in the same run, with 0 (no cross-track feedback; all else shipped): SR, FR, mean
+time and the episodes in which a goal was missed (the planner's ``missed_goals``: not reached by its pass time plus
+``miss_grace``, replanned to a stop).
 
 ``--batch``: the batched ``mpc`` at B = 1, 16, 64, 256 envs (one ``EpisodeBatch`` of 60cw episodes,
 ``--batch-seconds`` simulated seconds, one core: one physics thread, one QP thread, as in the
@@ -243,6 +249,34 @@ def bench_variant(overrides: dict, tracks, threshold: str, episodes: int, stop: 
     return {"variant": overrides, "cells": rows, "sr": 100 * ok / n, "fr": 100 * fell / n}
 
 
+def bench_cross_track(episodes: int) -> dict:
+    """(0.1 m, 5°) on the paper tracks with the shipped cross-track gain and with none (see the docstring)."""
+    from dataclasses import replace
+
+    from smoothturn.eval.runner import evaluate
+    from smoothturn.tracks import PAPER_TRACKS
+
+    shipped = MPCControllerConfig()
+    out = {}
+    for label, cfg in ((f"cross-track gain {shipped.cross_track_gain:g} (shipped)", shipped),
+                       ("cross-track gain 0", replace(shipped, cross_track_gain=0.0))):
+        t0 = time.time()
+        res = evaluate([MPCController(cfg)], tracks=list(PAPER_TRACKS), thresholds=["0.1,5,0.5,60"], episodes=episodes,
+                       jobs=1, progress=False, plots=False)
+        rows = []
+        for cell in res.cells:
+            r = cell.row
+            missed = sum(1 for rec in cell.records if rec["events"].get("missed_goals", 0))
+            rows.append({"track": r["track"], "sr": 100 * r["success_rate"], "fr": 100 * r["fall_rate"],
+                         "time": r["time_mean"], "episodes_with_a_miss": missed, "episodes": r["episodes"]})
+            t = r["time_mean"]
+            print(f"{label:32s} {r['track']:10s} SR {100 * r['success_rate']:5.1f} %  FR {100 * r['fall_rate']:4.1f} %  "
+                  f"time {'—' if t is None else f'{t:.2f} s'}  missed a goal in {missed} of {r['episodes']}")
+        print(f"{label}: {time.time() - t0:.0f} s wall")
+        out[label] = rows
+    return out
+
+
 #: (controller, track, episode, thresholds) of every fall in the 64-episode grid at 98a9a09 (``--falls``)
 GRID_FALLS = (("mpc", "60cw", 34, "0.2,30,0.5,60"), ("mpc", "150zigzag", 28, "0.1,5,0.5,60"),
               ("mpc-stop", "120zigzag", 10, "0.1,5,0.5,60"), ("mpc-stop", "150zigzag", 15, "0.2,30,0.5,60"),
@@ -341,8 +375,15 @@ def main(argv=None) -> int:
                     "against the pre-fix one (and nothing else); see the module docstring")
     ap.add_argument("--falls", action="store_true", help="the grid's falling episodes, height weight 500 against "
                     "200 (and --variant, if given; nothing else); see the module docstring")
+    ap.add_argument("--cross-track", type=int, default=0, metavar="N", help="(0.1 m, 5°) on the paper tracks with "
+                    "and without cross-track feedback, N episodes per track (and nothing else); see the docstring")
     args = ap.parse_args(argv)
     out = {}
+    if args.cross_track:
+        out["cross_track"] = bench_cross_track(args.cross_track)
+        if args.json:
+            print(json.dumps(out))
+        return 0
     if args.falls:
         out["falls"] = bench_falls(json.loads(args.variant) if args.variant is not None else None)
         if args.json:
