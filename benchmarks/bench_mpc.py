@@ -8,7 +8,7 @@
                                                   # a config variant through the eval (issue #11)
     python benchmarks/bench_mpc.py --plan-bounds  # planned track durations under wider limits (issue #11)
     python benchmarks/bench_mpc.py --spin         # trot straight while the body yaws: the foothold fix (~30 s)
-    python benchmarks/bench_mpc.py --falls        # the grid episodes that fell: height weight 500 vs 200 (~25 s)
+    python benchmarks/bench_mpc.py --falls        # the grid episodes that fell at 98a9a09, with and without the fixes (~50 s)
     python benchmarks/bench_mpc.py --cross-track 16   # (0.1 m, 5°) on the paper tracks, cross-track feedback on/off
 
 ``--variant JSON``: ``MPCControllerConfig`` fields to override (``"mpc"``/``"gait"``/``"swing"``: dicts of
@@ -33,8 +33,9 @@ read before 2026-12-18 (½ √(h/g) v × ω, patched in for the reference), all 
 
 ``--falls``: the six episode runs that fell in the 64-episode grid at 98a9a09 (``smoothturn eval --controller mpc
 --controller mpc-stop --episodes 64 --seed 0``: 9 falls counted per cell; an episode falls in both cells of the
-two (0.2 m, 30°) settings when the stop thresholds do not matter), each run with the shipped MPC and, in the same
-run, with the height weight it had then (``q_weights`` z 200 instead of 500), all else shipped, and with
+two (0.2 m, 30°) settings when the stop thresholds do not matter), each run in the same process with the shipped
+MPC, with the two changes since undone (height weight ``q_weights`` z 200 instead of 500 and ``cross_track_gain``
+0: the MPC of 98a9a09), with the height weight alone (40d0e16), with the cross-track feedback alone, and with
 ``--variant JSON`` if given: outcome, time and the base's peak height (reference 0.30 m). Every one of those falls
 came after the base had risen to ~0.40 m.
 
@@ -284,7 +285,7 @@ GRID_FALLS = (("mpc", "60cw", 34, "0.2,30,0.5,60"), ("mpc", "150zigzag", 28, "0.
 
 
 def bench_falls(variant: dict | None = None) -> dict:
-    """The grid's falling episodes with the shipped height weight, the one before and ``variant`` (see the docstring)."""
+    """The 98a9a09 grid's falling episodes with and without the fixes since, and ``variant`` (see the docstring)."""
     from dataclasses import replace
 
     from smoothturn.eval.runner import EpisodeBatch
@@ -294,11 +295,13 @@ def bench_falls(variant: dict | None = None) -> dict:
     shipped = MPCControllerConfig()
     q_old = list(shipped.mpc.q_weights)
     q_old[5] = 200.0
-    configs = [("shipped (z 500)", shipped), ("z 200 (before)", replace(shipped, mpc=replace(shipped.mpc, q_weights=q_old)))]
+    z200 = replace(shipped, mpc=replace(shipped.mpc, q_weights=q_old))
+    configs = [("shipped", shipped), ("98a9a09: z 200, no cross-track", replace(z200, cross_track_gain=0.0)),
+               ("40d0e16: z 500, no cross-track", replace(shipped, cross_track_gain=0.0)), ("z 200, cross-track", z200)]
     if variant is not None:
         configs.append(("--variant", variant_config(variant)))
     rows = []
-    print(f"{'episode':40s}" + "".join(f"{label:>34s}" for label, _ in configs))
+    print(f"{'episode':40s}" + "".join(f"{label:>36s}" for label, _ in configs))
     for name, track, ep, th in GRID_FALLS:
         line = f"{name} {track} #{ep} ({th})".ljust(40)
         row = {"controller": name, "track": track, "episode": ep, "thresholds": th}
@@ -309,7 +312,7 @@ def bench_falls(variant: dict | None = None) -> dict:
             b.run(lambda bb: peak.__setitem__(0, max(peak[0], float(bb.state.base_pos_w[0, 2]))))
             r = b.records()[0]
             row[label] = {"outcome": r["outcome"], "time": r["time"], "peak_height": peak[0]}
-            line += f"{r['outcome']:>14s} {r['time']:5.2f} s, peak {peak[0]:.3f} m"
+            line += f"{r['outcome']:>16s} {r['time']:5.2f} s, peak {peak[0]:.3f} m"
         rows.append(row)
         print(line)
     for label, _ in configs:
@@ -373,8 +376,9 @@ def main(argv=None) -> int:
                     "limits (and nothing else); see the module docstring")
     ap.add_argument("--spin", action="store_true", help="trot straight while the body yaws, shipped foothold "
                     "against the pre-fix one (and nothing else); see the module docstring")
-    ap.add_argument("--falls", action="store_true", help="the grid's falling episodes, height weight 500 against "
-                    "200 (and --variant, if given; nothing else); see the module docstring")
+    ap.add_argument("--falls", action="store_true", help="the grid's falling episodes at 98a9a09, with and without "
+                    "the height weight and the cross-track feedback (and --variant, if given; nothing else); see the "
+                    "module docstring")
     ap.add_argument("--cross-track", type=int, default=0, metavar="N", help="(0.1 m, 5°) on the paper tracks with "
                     "and without cross-track feedback, N episodes per track (and nothing else); see the docstring")
     args = ap.parse_args(argv)

@@ -114,7 +114,8 @@ class MPCConfig:
     #: diamond cone needs f_z ≥ m a / μ ≈ 0.93 m g, so tracking the acceleration (and the position
     #: error on top of it) pushes the base up; with 200 the MPC traded height for it and the base rose
     #: to 0.40 m (legs near straight) before each of the 9 falls of the 64-episode grid at 98a9a09.
-    #: With 500 it peaks at 0.34–0.37 m on those episodes and none falls (docs/benchmarks.md).
+    #: With 500 it peaks at 0.34–0.37 m on those episodes and none falls (0.36–0.39 m with the
+    #: controller's cross-track feedback; docs/benchmarks.md, ``bench_mpc.py --falls``).
     q_weights: tuple = (50.0, 50.0, 30.0, 40.0, 40.0, 500.0, 1.0, 1.0, 1.0, 20.0, 20.0, 1.0)
     alpha: float = 1e-5  #: force regularization
     #: proxsuite absolute tolerance (primal residual in N). 1e-4 N was far below what matters and,
