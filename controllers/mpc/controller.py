@@ -68,7 +68,7 @@ class MPCControllerConfig:
     #: speed × yaw-rate bound of 1.35 m·rad/s² until 2026-12-18, because the trot fell when the body
     #: yawed at speed. That was a foothold bug (swing.py: the turning term was √(g/h) ≈ 5.7× too
     #: large), not the trot. With it fixed, the diamond friction cone, faster gait and tracking
-    #: gains, the limits below run the paper tracks in 4.20–5.40 s (was 6.44–8.75) with, since the
+    #: gains, the limits below run the paper tracks in 4.21–5.38 s (was 6.44–8.75) with, since the
     #: MPC's height weight went to 500, no fall in the 64-episode grid (seeds 0 and 1) or on the
     #: random six-goal tracks (docs/benchmarks.md, "The foothold bug and what it unlocked" and
     #: "No fall on the paper tracks").
@@ -100,8 +100,8 @@ class MPCControllerConfig:
     #: cross-track feedback [1/s] (:func:`add_cross_track_feedback`): the velocity reference gains this
     #: times the robot's offset from the reference across the reference velocity. Without it the
     #: MPC and the Raibert footholds (which follow the velocity reference) left a steady 0.1-m
-    #: sideways offset at 2 m/s, and at (0.1 m, 5°) `mpc` missed the last goal's 0.1 m in up to
-    #: 47 % of the episodes (120zigzag), each miss costing a stop and ~1.5 s (docs/benchmarks.md)
+    #: sideways offset at 2 m/s, and at (0.1 m, 5°) `mpc` missed a goal's 0.1 m by it in up to 47 %
+    #: of the episodes (120zigzag; 8 % with it), each miss costing a stop and ~1.5 s (docs/benchmarks.md)
     cross_track_gain: float = 2.0
     #: the yaw reference is the planner's yaw this many seconds ahead [s]. The planner
     #: time-synchronizes yaw with the position, so after a sharp corner the heading lags the path
