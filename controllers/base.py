@@ -27,8 +27,8 @@ from __future__ import annotations
 import importlib
 import importlib.metadata
 from abc import ABC, abstractmethod
+from collections.abc import Callable
 from dataclasses import dataclass, fields
-from typing import Callable
 
 import numpy as np
 
@@ -56,7 +56,7 @@ class Commands:
     time_left: np.ndarray
     episode_length: np.ndarray
 
-    def select(self, idx) -> "Commands":
+    def select(self, idx) -> Commands:
         return Commands(**{f.name: getattr(self, f.name)[idx] for f in fields(self)})
 
 

@@ -9,8 +9,8 @@ from pathlib import Path
 
 def _user_errors(fn):
     """Run ``fn`` turning the core's user-fixable errors into the CLI's one-line UserError."""
-    from smoothturn.cli import UserError
     from smoothturn.controllers import UnknownControllerError
+    from smoothturn.errors import UserError
     from smoothturn.tracks import TrackFileError
 
     from .render import RenderError

@@ -20,7 +20,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from smoothturn.sim import MotorCommand, RobotState, quat_rotate
+from smoothturn.geometry import quat_rotate
+from smoothturn.sim import MotorCommand, RobotState
 
 GRAVITY = 9.81
 #: Sampling period [s] of foot slip and angular jerk.
@@ -51,7 +52,7 @@ _KIN = []
 def _kinematics():
     """One :class:`~smoothturn.controllers.mpc.kinematics.LegKinematics` per process (foot velocities)."""
     if not _KIN:
-        from smoothturn.controllers.mpc.kinematics import LegKinematics
+        from smoothturn.kinematics import LegKinematics
         _KIN.append(LegKinematics())
     return _KIN[0]
 

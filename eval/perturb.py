@@ -24,7 +24,8 @@ from dataclasses import dataclass, replace
 import numpy as np
 
 from smoothturn import go2
-from smoothturn.sim import MotorCommand, Randomization, RobotState, quat_rotate_inverse
+from smoothturn.geometry import quat_rotate_inverse
+from smoothturn.sim import MotorCommand, Randomization, RobotState
 
 #: Axis → (neutral level, unit, what a level means).
 AXES = {
@@ -71,7 +72,7 @@ class Perturbation:
         object.__setattr__(self, "level", lv)
 
     @classmethod
-    def parse(cls, text: str) -> "Perturbation":
+    def parse(cls, text: str) -> Perturbation:
         """``"AXIS=LEVEL"`` → Perturbation; PerturbationError naming what is wrong."""
         axis, sep, level = str(text).partition("=")
         axis = axis.strip()
@@ -108,7 +109,7 @@ class Perturbation:
         obs, cmd = latency_steps(self.level, dt)
         return math.gcd(decimation, obs % decimation, cmd % decimation)
 
-    def layer(self, sim, episodes, seed: int, control_dt: float, time_limit: float) -> "EpisodePerturbation | None":
+    def layer(self, sim, episodes, seed: int, control_dt: float, time_limit: float) -> EpisodePerturbation | None:
         """The per-step layer for a batch (None when the randomization alone does it, or neutral)."""
         if self.neutral or self.axis in ("friction", "payload"):
             return None

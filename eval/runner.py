@@ -265,7 +265,7 @@ class EpisodeBatch:
                          "goals left")
         return bool(self.active.any())
 
-    def run(self, on_step=None) -> "EpisodeBatch":
+    def run(self, on_step=None) -> EpisodeBatch:
         while self.step():
             if on_step is not None:
                 on_step(self)

@@ -66,13 +66,13 @@ Missed goals, holding, yaw unwrapping (:class:`LookaheadPlanner`)
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass, field, replace
-from typing import Callable, Union
 
 import numpy as np
 from ruckig import InputParameter, Result, Ruckig, RuckigError, Trajectory
 
-from smoothturn.task import wrap_to_pi
+from smoothturn.geometry import wrap_to_pi
 
 __all__ = [
     "PlannerError",
@@ -135,7 +135,7 @@ class PlannerConfig:
 
     limits: PlannerLimits = field(default_factory=PlannerLimits)
     lookahead: bool = True
-    corner_speed_rule: Union[str, CornerRule] = "cos_half"
+    corner_speed_rule: str | CornerRule = "cos_half"
     corner_exponent: float = 1.0
     #: the "cos_half" rule's speed scale is min(v_max, corner_speed_max) [m/s]: straights may be
     #: faster than what a corner is entered with

@@ -5,6 +5,8 @@ import argparse
 import importlib
 import sys
 
+from smoothturn.errors import UserError
+
 #: (module, function) pairs; each function takes the subparsers object and adds its commands,
 #: setting ``func`` on its parser to a callable taking the parsed args and returning an exit code.
 SUBCOMMAND_MODULES = (
@@ -12,10 +14,6 @@ SUBCOMMAND_MODULES = (
     "smoothturn.eval.cli",
     "smoothturn.rl.cli",
 )
-
-
-class UserError(Exception):
-    """An error the user can fix; printed as one line, no traceback."""
 
 
 def build_parser() -> argparse.ArgumentParser:

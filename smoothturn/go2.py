@@ -17,6 +17,8 @@ from pathlib import Path
 
 import numpy as np
 
+from .geometry import rpy_matrix
+
 LEGS = ("FL", "FR", "RL", "RR")
 JOINT_NAMES = tuple(f"{leg}_{part}_joint" for leg in LEGS for part in ("hip", "thigh", "calf"))
 FOOT_NAMES = tuple(f"{leg}_foot" for leg in LEGS)
@@ -166,21 +168,12 @@ def build_mj_spec():
     return spec
 
 
-def _rpy_matrix(rpy) -> np.ndarray:
-    """URDF ``rpy`` (fixed-axis roll, pitch, yaw [rad]) → rotation matrix ``Rz(y) Ry(p) Rx(r)``."""
-    r, p, y = rpy
-    cr, sr, cp, sp, cy, sy = np.cos(r), np.sin(r), np.cos(p), np.sin(p), np.cos(y), np.sin(y)
-    return np.array([[cy * cp, cy * sp * sr - sy * cr, cy * sp * cr + sy * sr],
-                     [sy * cp, sy * sp * sr + cy * cr, sy * sp * cr - cy * sr],
-                     [-sp, cp * sr, cp * cr]])
-
-
 def _urdf_origin(el) -> np.ndarray:
     """4×4 transform of an ``<origin xyz rpy>`` child of ``el`` (identity when absent)."""
     T = np.eye(4)
     o = el.find("origin") if el is not None else None
     if o is not None:
-        T[:3, :3] = _rpy_matrix([float(v) for v in o.get("rpy", "0 0 0").split()])
+        T[:3, :3] = rpy_matrix([float(v) for v in o.get("rpy", "0 0 0").split()])
         T[:3, 3] = [float(v) for v in o.get("xyz", "0 0 0").split()]
     return T
 

@@ -24,6 +24,7 @@ import mujoco.rollout
 import numpy as np
 
 from . import go2
+from .geometry import quat_rotate, quat_rotate_inverse, yaw_to_quat
 
 _STATE_SPEC = mujoco.mjtState.mjSTATE_FULLPHYSICS
 
@@ -43,12 +44,12 @@ class MotorCommand:
     tau: np.ndarray
 
     @classmethod
-    def zeros(cls, num_envs: int) -> "MotorCommand":
+    def zeros(cls, num_envs: int) -> MotorCommand:
         z = np.zeros((num_envs, go2.NUM_JOINTS))
         return cls(z.copy(), z.copy(), z.copy(), z.copy(), z.copy())
 
     @classmethod
-    def pd(cls, q: np.ndarray, kp: float, kd: float, tau: np.ndarray | None = None) -> "MotorCommand":
+    def pd(cls, q: np.ndarray, kp: float, kd: float, tau: np.ndarray | None = None) -> MotorCommand:
         """Position targets ``q (B, 12)`` with scalar gains, zero target velocity."""
         q = np.atleast_2d(np.asarray(q, dtype=float))
         ones = np.ones_like(q)
@@ -130,39 +131,9 @@ class RobotState:
         """``(B,)`` rad/s, world-frame yaw rate."""
         return quat_rotate(self.base_quat_w, self.base_ang_vel_b)[:, 2]
 
-    def select(self, idx) -> "RobotState":
+    def select(self, idx) -> RobotState:
         """The state of a subset of envs (index or mask), still batch first."""
         return RobotState(**{f.name: getattr(self, f.name)[idx] for f in fields(self)})
-
-
-def cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """``a × b`` over the last axis (broadcasting); the same values as ``np.cross``, 2× faster on
-    the small batches of a control step."""
-    a0, a1, a2 = a[..., 0], a[..., 1], a[..., 2]
-    b0, b1, b2 = b[..., 0], b[..., 1], b[..., 2]
-    return np.stack([a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0], -1)
-
-
-def quat_rotate(quat_wxyz: np.ndarray, v: np.ndarray) -> np.ndarray:
-    """Rotate ``v (B,3)`` by unit quaternions ``(B,4)`` (w, x, y, z): body → world."""
-    w = quat_wxyz[:, :1]
-    u = quat_wxyz[:, 1:]
-    t = 2.0 * cross(u, v)
-    return v + w * t + cross(u, t)
-
-
-def quat_rotate_inverse(quat_wxyz: np.ndarray, v: np.ndarray) -> np.ndarray:
-    """Rotate ``v (B,3)`` by the inverse of ``quat_wxyz (B,4)``: world → body."""
-    w = quat_wxyz[:, :1]
-    u = -quat_wxyz[:, 1:]
-    t = 2.0 * cross(u, v)
-    return v + w * t + cross(u, t)
-
-
-def yaw_to_quat(yaw: np.ndarray) -> np.ndarray:
-    """``(B,)`` yaw → ``(B,4)`` quaternion (w, x, y, z)."""
-    yaw = np.asarray(yaw, dtype=float)
-    return np.stack([np.cos(yaw / 2), np.zeros_like(yaw), np.zeros_like(yaw), np.sin(yaw / 2)], axis=-1)
 
 
 @dataclass(frozen=True)
@@ -201,12 +172,12 @@ class Randomization:
     init_joint_scale: tuple[float, float] = (1.0, 1.0)  #: joint positions × U(lo, hi)
 
     @classmethod
-    def training(cls) -> "Randomization":
+    def training(cls) -> Randomization:
         return cls(friction=(0.4, 1.25), added_mass=(-1.0, 1.5), joint_offset=0.05, init_xy=0.5,
                    init_yaw=np.pi, init_lin_vel=0.5, init_ang_vel=0.5, init_joint_scale=(0.8, 1.2))
 
     @classmethod
-    def evaluation(cls) -> "Randomization":
+    def evaluation(cls) -> Randomization:
         return cls(friction=(0.6, 1.0), added_mass=(0.0, 0.0), joint_offset=0.0, init_xy=0.05,
                    init_yaw=0.05, init_lin_vel=0.1, init_ang_vel=0.1, init_joint_scale=(0.95, 1.05))
 

@@ -12,6 +12,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from smoothturn.fileio import json_number
+from smoothturn.geometry import wrap_to_pi
 
 __all__ = [
     "wrap_to_pi", "Thresholds", "PAPER_THRESHOLDS", "TRAIN_THRESHOLDS", "goal_reached",
@@ -19,12 +20,6 @@ __all__ = [
     "sequential_reward_switch_jump", "SeqRewardConfig", "sequential_goal_reward",
     "single_goal_tracking", "SamplerConfig", "GoalSampler", "CurriculumConfig", "Curriculum",
 ]
-
-
-def wrap_to_pi(a):
-    """Angle(s) ``a`` [rad] mapped to ``(-pi, pi]``; same shape as ``a``."""
-    r = np.mod(np.asarray(a, dtype=float) + np.pi, 2.0 * np.pi) - np.pi
-    return np.where(r <= -np.pi, r + 2.0 * np.pi, r)
 
 
 # --------------------------------------------------------------------------- reach conditions
@@ -46,12 +41,12 @@ class Thresholds:
     w_stop: float = 0.1
 
     @classmethod
-    def from_deg(cls, xy: float, yaw_deg: float, xy_stop: float, yaw_stop_deg: float) -> "Thresholds":
+    def from_deg(cls, xy: float, yaw_deg: float, xy_stop: float, yaw_stop_deg: float) -> Thresholds:
         """Thresholds from metres and degrees (the file/CLI convention)."""
         return cls(float(xy), math.radians(yaw_deg), float(xy_stop), math.radians(yaw_stop_deg))
 
     @classmethod
-    def parse(cls, text: str) -> "Thresholds":
+    def parse(cls, text: str) -> Thresholds:
         """Parse ``"XY,YAW_DEG,XY_STOP,YAW_STOP_DEG"`` (``inf`` allowed), e.g. ``"0.2,30,0.5,60"``."""
         parts = [p.strip() for p in str(text).split(",")]
         usage = "expected 'XY,YAW_DEG,XY_STOP,YAW_STOP_DEG', e.g. '0.2,30,0.5,60' (inf allowed)"
@@ -77,7 +72,7 @@ class Thresholds:
                 "xy_stop": json_number(self.xy_stop), "yaw_stop_deg": json_number(math.degrees(self.yaw_stop))}
 
     @classmethod
-    def from_json(cls, d: dict) -> "Thresholds":
+    def from_json(cls, d: dict) -> Thresholds:
         """Inverse of :meth:`to_json`."""
         try:
             return cls.from_deg(*(float(d[k]) for k in cls._JSON_KEYS))
@@ -85,7 +80,7 @@ class Thresholds:
             raise ValueError(f"bad thresholds {d!r}: expected keys {list(cls._JSON_KEYS)} with numbers or 'inf'") from None
 
     @classmethod
-    def from_any(cls, v) -> "Thresholds":
+    def from_any(cls, v) -> Thresholds:
         """A :class:`Thresholds`, a ``"XY,YAW_DEG,XY_STOP,YAW_STOP_DEG"`` string or a :meth:`to_json` dict."""
         if isinstance(v, cls):
             return v

@@ -23,7 +23,8 @@ from pathlib import Path
 
 import numpy as np
 
-from smoothturn.task import GoalSampler, SamplerConfig, wrap_to_pi
+from smoothturn.geometry import wrap_to_pi
+from smoothturn.task import GoalSampler, SamplerConfig
 
 __all__ = ["Track", "TrackFileError", "paper_track", "random_track", "default_time_limit", "BUILTIN_TRACKS",
            "PAPER_TRACKS", "PAPER_TIME_LIMIT", "load_track", "add_cli"]
@@ -257,7 +258,7 @@ def load_track(name_or_path) -> Track:
 
 def _load_for_cli(name_or_path) -> Track:
     """load_track with errors turned into the CLI's one-line UserError."""
-    from smoothturn.cli import UserError
+    from smoothturn.errors import UserError
     try:
         return load_track(name_or_path)
     except TrackFileError as exc:
@@ -291,7 +292,7 @@ def _cmd_show(args) -> int:
 
 def _cmd_random(args) -> int:
     """Write (or print) a seeded random track file."""
-    from smoothturn.cli import UserError
+    from smoothturn.errors import UserError
     try:
         lo, hi = (float(v) for v in args.length.split(","))
     except ValueError:

@@ -330,7 +330,7 @@ def test_trots_straight_while_the_body_spins():
     """An omnidirectional base: 1.5 m/s along world +x while the heading turns at 1.5 rad/s. No
     centripetal force is needed, so the feet must not be thrown sideways: with the foothold's turning
     term off by √(g/h) (swing.py) the robot fell within 0.5 s of the spin's start."""
-    from smoothturn.task import wrap_to_pi
+    from smoothturn.geometry import wrap_to_pi
 
     ctrl = MPCController(MPCControllerConfig(always_trot=True))
     ref = TwistReference(1.5, 0.0, 1.5, ramp=0.75, frame="world")

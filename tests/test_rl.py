@@ -451,7 +451,7 @@ def test_policy_from_another_stand_pose_is_refused(tmp_path):
 def test_config_base_lays_a_candidate_over_the_shipped_config(tmp_path):
     """A config with ``base = FILE`` is that file with its own keys laid over, table by table; a base
     that includes itself, a missing base and a non-table section are clear errors."""
-    from smoothturn.cli import UserError
+    from smoothturn.errors import UserError
     from smoothturn.rl.cli import read_config
 
     configs = Path(__file__).resolve().parents[1] / "configs"

@@ -3,7 +3,8 @@ import numpy as np
 import pytest
 
 from smoothturn import go2
-from smoothturn.sim import MotorCommand, Randomization, SimConfig, Simulation, quat_rotate_inverse, yaw_to_quat
+from smoothturn.geometry import quat_rotate_inverse, yaw_to_quat
+from smoothturn.sim import MotorCommand, Randomization, SimConfig, Simulation
 
 
 def stand_cmd(B, kp=60.0, kd=3.0):

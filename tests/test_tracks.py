@@ -126,7 +126,7 @@ def test_cli_bad_file_exits_2_with_one_line(tmp_path, capsys):
 def test_random_track_follows_the_goal_sampler_and_is_seeded():
     import math
 
-    from smoothturn.task import wrap_to_pi
+    from smoothturn.geometry import wrap_to_pi
     from smoothturn.tracks import random_track
     t = random_track(8, seed=5, max_turn_deg=120.0, length=(1.0, 3.0))
     assert t.num_goals == 8 and t.name == "random-8-5"

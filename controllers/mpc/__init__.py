@@ -5,10 +5,11 @@ one, solved by proxsuite), :mod:`.kinematics` (batched foot kinematics and leg d
 :mod:`.gait` (trot scheduler), :mod:`.swing` (Raibert footholds, swing trajectories),
 :mod:`.controller` (the batched :class:`MPCController`), :mod:`.unbatched` (the one-env reference).
 """
+from smoothturn.kinematics import LegKinematics
+
 from ..base import register
 from .controller import MPCController, MPCControllerConfig
 from .gait import GaitConfig, GaitScheduler
-from .kinematics import LegKinematics
 from .srb import BatchedConvexMPC, ConvexMPC, MPCConfig, build_qp_function, condense_batch, friction_pyramid
 from .swing import SwingConfig, raibert_foothold, swing_point
 from .unbatched import UnbatchedMPCController

@@ -39,13 +39,13 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from smoothturn import go2
+from smoothturn.geometry import rpy_from_matrix, wrap_to_pi
+from smoothturn.kinematics import LegKinematics
 from smoothturn.planners import LookaheadPlanner, Reference
 from smoothturn.sim import MotorCommand, RobotState
-from smoothturn.task import wrap_to_pi
 
 from ..base import Commands, Controller, config_fingerprint
 from .gait import GaitConfig, GaitScheduler
-from .kinematics import LegKinematics
 from .srb import BatchedConvexMPC, MPCConfig
 from .swing import SwingConfig, raibert_foothold, swing_point
 
@@ -144,12 +144,6 @@ def add_cross_track_feedback(vel: np.ndarray, offset_xy: np.ndarray, gain: float
     u = v0 / speed
     d = np.asarray(offset_xy, dtype=float)
     vel[:, :2] += gain * (d - (d @ u) * u)
-
-
-def rpy_from_matrix(R: np.ndarray) -> np.ndarray:
-    """``(B, 3)`` ZYX Euler angles (roll, pitch, yaw) of rotation matrices ``(B, 3, 3)``."""
-    return np.stack([np.arctan2(R[:, 2, 1], R[:, 2, 2]), -np.arcsin(np.clip(R[:, 2, 0], -1, 1)),
-                     np.arctan2(R[:, 1, 0], R[:, 0, 0])], -1)
 
 
 def mpc_inertia(model, leg_inertia_fraction: float) -> np.ndarray:

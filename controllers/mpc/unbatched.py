@@ -33,11 +33,11 @@ import numpy as np
 import pinocchio as pin
 
 from smoothturn import go2
+from smoothturn.geometry import rpy_from_matrix, wrap_to_pi
 from smoothturn.sim import MotorCommand, RobotState
-from smoothturn.task import wrap_to_pi
 
 from ..base import Commands, Controller, config_fingerprint
-from .controller import MPCControllerConfig, add_cross_track_feedback, make_planner, mpc_inertia, rpy_from_matrix
+from .controller import MPCControllerConfig, add_cross_track_feedback, make_planner, mpc_inertia
 from .gait import GaitScheduler
 from .srb import ConvexMPC
 from .swing import raibert_foothold, swing_point

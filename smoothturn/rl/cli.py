@@ -57,7 +57,7 @@ def read_config(path: str, _seen: tuple = ()) -> dict:
     import json
     from pathlib import Path
 
-    from smoothturn.cli import UserError
+    from smoothturn.errors import UserError
 
     p = Path(path)
     try:
@@ -108,7 +108,7 @@ def _merge(base: dict, over: dict) -> dict:
 
 
 def _cli(args) -> int:
-    from smoothturn.cli import UserError
+    from smoothturn.errors import UserError
     from smoothturn.rl.train import PPOConfig, train
     from smoothturn.task import Thresholds
 
@@ -147,7 +147,7 @@ def _cli(args) -> int:
 
 
 def _export_cli(args) -> int:
-    from smoothturn.cli import UserError
+    from smoothturn.errors import UserError
     from smoothturn.rl.export import PolicyExportError, export_onnx
 
     if args.checkpoint is not None:

@@ -307,7 +307,7 @@ class EnvConfig:
     seed: int = 0
 
     @classmethod
-    def for_task(cls, task: str, **overrides) -> "EnvConfig":
+    def for_task(cls, task: str, **overrides) -> EnvConfig:
         """The task's defaults (the paper's N, n and reward), then ``overrides`` (any field)."""
         if task == "smoothturn":
             base = cls(task="smoothturn", num_goals=2, n_lookahead=2, rewards=dict(SMOOTHTURN_REWARDS))
@@ -329,7 +329,7 @@ class EnvConfig:
         return d
 
     @classmethod
-    def from_dict(cls, d: Mapping[str, Any], base: "EnvConfig | None" = None) -> "EnvConfig":
+    def from_dict(cls, d: Mapping[str, Any], base: EnvConfig | None = None) -> EnvConfig:
         """``base`` (default: ``for_task(d["task"])``) with the fields in ``d`` replaced. Nested
         configs take partial dicts; thresholds take "XY,YAW_DEG,XY_STOP,YAW_STOP_DEG" or
         :meth:`Thresholds.to_json` dicts; ``rewards`` maps a term name to a weight or to

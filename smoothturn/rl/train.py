@@ -62,7 +62,7 @@ class PPOConfig:
     symmetry: bool = False
 
     @classmethod
-    def from_dict(cls, d: dict, base: "PPOConfig | None" = None) -> "PPOConfig":
+    def from_dict(cls, d: dict, base: PPOConfig | None = None) -> PPOConfig:
         """``base`` (default: the defaults) with the fields in ``d``; unknown keys are an error."""
         known = {f.name for f in fields(cls)}
         bad = sorted(set(d) - known)
@@ -99,7 +99,7 @@ PROGRESS_FIELDS = ["iteration", "samples", "wall_time", "samples_per_s", "mean_r
                    "goal_success", "fall_rate", "curriculum_c", "physics_s", "env_s", "update_s"]
 
 
-def _wrap_logger(logger, runner: "TrainingRunner", print_fn, max_minutes: float | None) -> None:
+def _wrap_logger(logger, runner: TrainingRunner, print_fn, max_minutes: float | None) -> None:
     """Extend rsl-rl's ``Logger`` instance in place: its ``log`` (TensorBoard scalars) still runs,
     its multi-line console block is replaced by the runner's one progress line and CSV row."""
     inner = logger.log

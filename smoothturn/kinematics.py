@@ -25,26 +25,9 @@ from dataclasses import dataclass
 import numpy as np
 
 from smoothturn import go2
-from smoothturn.sim import cross
+from smoothturn.geometry import cross, quat_wxyz_to_matrix, skew
 
 GRAVITY = 9.81
-
-
-def _skew(v: np.ndarray) -> np.ndarray:
-    """``(..., 3, 3)`` cross-product matrices of ``v (..., 3)``."""
-    z = np.zeros_like(v[..., 0])
-    return np.stack([np.stack([z, -v[..., 2], v[..., 1]], -1),
-                     np.stack([v[..., 2], z, -v[..., 0]], -1),
-                     np.stack([-v[..., 1], v[..., 0], z], -1)], -2)
-
-
-def quat_wxyz_to_matrix(quat: np.ndarray) -> np.ndarray:
-    """``(B, 3, 3)`` rotation matrices (body → world) of unit quaternions ``(B, 4)`` (w, x, y, z)."""
-    w, x, y, z = np.moveaxis(np.asarray(quat, dtype=float), -1, 0)
-    return np.stack([
-        np.stack([1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)], -1),
-        np.stack([2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)], -1),
-        np.stack([2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)], -1)], -2)
 
 
 @dataclass
@@ -100,7 +83,7 @@ class LegKinematics:
         self.base_mass = float(model.inertias[1].mass)
         self.base_lever = np.array(model.inertias[1].lever)
         self.total_mass = float(pin.computeTotalMass(model))
-        self._K = _skew(self.axis)  # (4, 3, 3, 3)
+        self._K = skew(self.axis)  # (4, 3, 3, 3)
         self._K2 = self._K @ self._K
         self.g = GRAVITY
 
