@@ -8,32 +8,35 @@ Between solves each env's stance forces follow its solved force sequence in time
 
 Per call, vectorized over envs (and legs):
 
-1. :class:`.kinematics.LegKinematics` (constants from the Pinocchio model of the same URDF as
-   MuJoCo): foot positions, world-aligned foot Jacobians, CoM, the legs' nonlinear effects. The
+1. :class:`smoothturn.kinematics.LegKinematics` (constants from the Pinocchio model of the same URDF
+   as MuJoCo): foot positions, world-aligned foot Jacobians, CoM, the legs' nonlinear effects. The
    MPC's inertia is the trunk's plus a fraction of the legs' (``ccrba`` at the stand pose ``go2.DEFAULT_JOINT_POS``).
 2. Gait clocks (trot, :class:`.gait.GaitScheduler`): an env stands (all feet down) when its
    reference is at rest and the robot is slow, and trots otherwise.
 3. Every ``mpc_every`` calls: each env's planner (per env, ruckig) gives the reference over the
-   horizon → ``X_ref``; lever arms from the current stance feet and the planned footholds; the B
-   QPs are condensed in one numpy call and solved in parallel (:class:`.srb.BatchedConvexMPC`).
+   horizon (:func:`.horizon.horizon_reference`) → ``X_ref``; lever arms from the current stance feet
+   and the planned footholds; the B QPs are built in one call and solved in parallel
+   (:class:`.solver.BatchedConvexMPC`).
 4. Stance legs: ``τ = −J_legᵀ f``. Swing legs: ``τ = J_legᵀ (Kp (p_d − p) + Kd (v_d − v)) + h``
    (``h`` the leg's gravity/Coriolis terms) plus joint damping toward the Jacobian-mapped swing
    velocity; footholds by the Raibert heuristic (:mod:`.swing`).
 
 The planner is :class:`smoothturn.planners.LookaheadPlanner` (``mpc``) or
-:class:`~smoothturn.planners.StopAndGoPlanner` (``mpc-stop``). Failures stay in their env: a
-planner error keeps that env's last plan or holds its current pose; a failed QP uses that env's
-fallback (:class:`.srb.BatchedConvexMPC`); an env whose state or command is non-finite gets a PD
-stand command, and so does an env whose robot has fallen (``state.fallen``: no QP is solved for
-it). An exception in the vectorized code returns a PD stand command for every env. All are
-counted per env in :meth:`MPCController.episode_events`.
+:class:`~smoothturn.planners.StopAndGoPlanner` (``mpc-stop``), configured by
+``MPCControllerConfig.planner``. Failures stay in their env:
 
-:class:`.unbatched.UnbatchedMPCController` is the one-env implementation on Pinocchio and CasADi
-that this controller replaced; the tests compare the two.
+* a planner error (at reset or when sampling or replanning) makes that env hold the pose it had
+  then: its reference is that pose at rest for the rest of the episode (``planner_errors``);
+* a failed QP uses that env's fallback (:class:`.solver.BatchedConvexMPC`: ``qp_failures``,
+  ``qp_fallback_shift``, ``qp_fallback_static``);
+* an env whose state or command is non-finite gets a PD stand command (``controller_errors``), and
+  so does an env whose robot has fallen (``state.fallen``: no QP is solved for it; ``fallen_stand``);
+* an exception in the vectorized code returns a PD stand command for every env (``controller_errors``).
+
+All are counted per env in :meth:`MPCController.episode_events`.
 """
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -41,12 +44,14 @@ import numpy as np
 from smoothturn import go2
 from smoothturn.geometry import rpy_from_matrix, wrap_to_pi
 from smoothturn.kinematics import LegKinematics
-from smoothturn.planners import LookaheadPlanner, Reference
+from smoothturn.planners import LookaheadPlanner, PlannerConfig, PlannerLimits, StopAndGoPlanner
 from smoothturn.sim import MotorCommand, RobotState
 
 from ..base import Commands, Controller, config_fingerprint
 from .gait import GaitConfig, GaitScheduler
-from .srb import BatchedConvexMPC, MPCConfig
+from .horizon import horizon_reference
+from .solver import BatchedConvexMPC
+from .srb import MPCConfig
 from .swing import SwingConfig, raibert_foothold, swing_point
 
 #: PD stand command gains of the fallbacks [N·m/rad, N·m·s/rad]
@@ -55,95 +60,52 @@ _COUNTERS = ("mpc_solves", "qp_failures", "qp_fallback_shift", "qp_fallback_stat
              "controller_errors", "fallen_stand")
 
 
+def mpc_planner_config() -> PlannerConfig:
+    """The reference planner of ``mpc`` and ``mpc-stop`` (``MPCControllerConfig.planner``).
+
+    Planar speed 3 m/s, acceleration 5 m/s² (the trot reaches ~4; replans absorb the lag), yaw rate
+    3 rad/s and yaw acceleration 8 rad/s² (12 fell on random six-goal tracks), jerks 6× the
+    accelerations; corner speeds scale with 3 m/s; a missed goal is replanned to a stop 0.15 s
+    after its pass time; the last goal is passed moving, at rest 1 m beyond it (the task ends at
+    the last goal, so braking to rest on it only costs time; ``mpc-stop`` stops at every goal).
+    The step and horizon are the MPC's (the controller samples at ``MPCConfig.dt`` anyway).
+    """
+    limits = PlannerLimits(v_max=3.0, a_max=5.0, j_max=30.0, yaw_rate_max=3.0, yaw_acc_max=8.0, yaw_jerk_max=48.0)
+    return PlannerConfig(limits=limits, dt=0.025, horizon_steps=12, corner_speed_max=3.0, miss_grace=0.15,
+                         run_out=1.0)
+
+
 @dataclass(frozen=True)
 class MPCControllerConfig:
-    """Settings of the convex-MPC controller (batched and unbatched alike)."""
+    """Settings of the convex-MPC controller."""
 
     mpc: MPCConfig = field(default_factory=MPCConfig)
     gait: GaitConfig = field(default_factory=GaitConfig)
     swing: SwingConfig = field(default_factory=SwingConfig)
+    #: the reference planner's settings (``stop_and_go`` turns its lookahead off)
+    planner: PlannerConfig = field(default_factory=mpc_planner_config)
     mpc_every: int = 5  #: act() calls per MPC solve (control_dt · mpc_every should equal mpc.dt)
     base_height: float = 0.30  #: reference base height [m]
-    #: planner limits. History (docs/benchmarks.md): v 1.6–1.8 m/s, a 2.0–2.5 m/s², yaw 1.5 rad/s and a
-    #: speed × yaw-rate bound of 1.35 m·rad/s² until 2026-12-18, because the trot fell when the body
-    #: yawed at speed. That was a foothold bug (swing.py: the turning term was √(g/h) ≈ 5.7× too
-    #: large), not the trot. With it fixed, the diamond friction cone, faster gait and tracking
-    #: gains, the limits below run the paper tracks in 4.21–5.38 s (was 6.44–8.75) with, since the
-    #: MPC's height weight went to 500, no fall in the 64-episode grid (seeds 0 and 1) or on the
-    #: random six-goal tracks (docs/benchmarks.md, "The foothold bug and what it unlocked" and
-    #: "No fall on the paper tracks").
-    v_max: float = 3.0  #: planner planar speed limit [m/s]
-    a_max: float = 5.0  #: planner planar acceleration limit [m/s²] (the trot reaches ~4; replans absorb the lag)
-    yaw_rate_max: float = 3.0  #: planner yaw rate limit [rad/s]
-    #: planner yaw acceleration limit [rad/s²]: 8 (with the height weight 200 of then, 12 fell in 4 of
-    #: 320 random six-goal episodes, 8 in 3; with 500, 8 in none)
-    yaw_acc_max: float = 8.0
-    #: planner corner speed ``v_max cos(turn/2)^corner_exponent`` at a goal (PlannerConfig)
-    corner_exponent: float = 1.0
-    #: corner speeds scale with min(v_max, corner_v_max) (1.6 until 2026-12-18, when the 60° corners
-    #: fell at 1.8 m/s on floors of μ ≈ 0.6)
-    corner_v_max: float = 3.0
-    #: planner yaw timing (PlannerConfig.yaw_timing): "synchronized" (yaw spread over the segment)
-    #: or "independent" (turn as fast as the yaw limits allow; fell at speed, docs/benchmarks.md)
-    yaw_timing: str = "synchronized"
-    #: search the pass velocities below the corner rule (PlannerConfig.pass_speed_fractions)
-    pass_search: bool = True
-    #: replan a missed goal to a stop this long after its planned pass time [s] (PlannerConfig.miss_grace)
-    miss_grace: float = 0.15
-    #: planner bound on planar speed × |yaw rate| [m·rad/s²] (PlannerConfig.turn_speed_product); none
-    #: since the foothold fix (1.35 before: the buggy trot held only ~1.1–1.6, docs/benchmarks.md)
-    turn_speed_product: float = math.inf
-    #: pass the last goal moving, at rest this far beyond it [m] (PlannerConfig.run_out; mpc only):
-    #: the task ends at the last goal, so braking to rest on it only costs time (0.3–0.4 s at 3 m/s)
-    run_out: float = 1.0
     max_pos_error: float = 0.25  #: reference position clipped to this distance from the robot [m]
-    #: cross-track feedback [1/s] (:func:`add_cross_track_feedback`): the velocity reference gains this
-    #: times the robot's offset from the reference across the reference velocity. Without it the
-    #: MPC and the Raibert footholds (which follow the velocity reference) left a steady 0.1-m
-    #: sideways offset at 2 m/s, and at (0.1 m, 5°) `mpc` missed a goal's 0.1 m by it in up to 47 %
-    #: of the episodes (120zigzag; 8 % with it), each miss costing a stop and ~1.5 s (docs/benchmarks.md)
+    #: cross-track feedback [1/s] (:func:`.horizon.add_cross_track_feedback`): the velocity reference
+    #: gains this times the robot's offset from the reference across the reference velocity
     cross_track_gain: float = 2.0
-    #: the yaw reference is the planner's yaw this many seconds ahead [s]. The planner
-    #: time-synchronizes yaw with the position, so after a sharp corner the heading lags the path
-    #: and the robot would trot sideways at > 1 m/s; leading the yaw turns it into the new segment.
-    #: 0.15 (was 0.3): a shorter lead spreads the corner's spin over more of the segment
+    #: the yaw reference is the planner's yaw this many seconds ahead [s] (:mod:`.horizon`); a short
+    #: lead spreads a corner's spin over more of the next segment
     yaw_preview: float = 0.15
     #: the previewed yaw stops at the current goal's heading until that goal's pass time
     preview_stops_at_goal: bool = True
-    stand_when_idle: bool = True  #: stand (no stepping) when the reference is at rest
-    always_trot: bool = False  #: never stand (tests)
+    always_trot: bool = False  #: never stand, even when the reference is at rest
     #: MPC inertia = trunk inertia + this fraction of (composite − trunk). With the feet on the
     #: ground the legs barely rotate with the trunk, so the full composite inertia (fraction 1)
     #: overestimates the roll inertia ~7× and the MPC's roll loop oscillates at its own rate.
     leg_inertia_fraction: float = 0.3
-    #: threads for the QPs of one MPC tick (0: all cores). 1 by default: on the 2-core machine a
-    #: second thread made a 64-env cell slower (20.1 s against 14.75 s, docs/benchmarks.md); the
-    #: evaluation uses the cores with worker processes instead
+    #: threads for the QPs of one MPC tick (0: all cores). 1: on a 2-core machine a second thread
+    #: makes a 64-env cell slower; the evaluation uses the cores with worker processes instead
     qp_threads: int = 1
-    #: how the QPs of one tick are solved in parallel (:class:`.srb.BatchedConvexMPC`): ``"threads"``
+    #: how the QPs of one tick are solved in parallel (:class:`.solver.BatchedConvexMPC`): ``"threads"``
     #: (``solve_no_gil`` on a thread pool) or ``"batchqp"`` (``BatchQP`` + ``solve_in_parallel``)
     qp_backend: str = "threads"
-
-
-
-
-#: reference speeds below this get no cross-track feedback (no direction to be across) [m/s]
-CROSS_TRACK_MIN_SPEED = 0.3
-
-
-def add_cross_track_feedback(vel: np.ndarray, offset_xy: np.ndarray, gain: float) -> None:
-    """Add ``gain`` × the part of ``offset_xy`` (reference − robot, planar) across the reference velocity
-    ``vel[0, :2]`` to every planar velocity of ``vel (N+1, 3)``, in place; nothing along the path (the
-    position reference is clipped to ``max_pos_error`` there) and nothing below ``CROSS_TRACK_MIN_SPEED``."""
-    if gain <= 0:
-        return
-    v0 = vel[0, :2]
-    speed = float(np.hypot(v0[0], v0[1]))
-    if speed < CROSS_TRACK_MIN_SPEED:
-        return
-    u = v0 / speed
-    d = np.asarray(offset_xy, dtype=float)
-    vel[:, :2] += gain * (d - (d @ u) * u)
 
 
 def mpc_inertia(model, leg_inertia_fraction: float) -> np.ndarray:
@@ -156,21 +118,6 @@ def mpc_inertia(model, leg_inertia_fraction: float) -> np.ndarray:
     composite = np.array(data.Ig.inertia)  # about the CoM, standing pose
     trunk = np.array(model.inertias[1].inertia)  # base link about its own CoM
     return trunk + leg_inertia_fraction * (composite - trunk)
-
-
-def make_planner(cfg: MPCControllerConfig, stop_and_go: bool = False) -> LookaheadPlanner:
-    """The reference planner of one env: ruckig lookahead (or stop-and-go) with the config's limits."""
-    from smoothturn.planners import PlannerConfig, PlannerLimits, StopAndGoPlanner
-
-    limits = PlannerLimits(v_max=cfg.v_max, a_max=cfg.a_max, j_max=6 * cfg.a_max, yaw_rate_max=cfg.yaw_rate_max,
-                           yaw_acc_max=cfg.yaw_acc_max, yaw_jerk_max=6 * cfg.yaw_acc_max)
-    extra = {} if cfg.pass_search else {"pass_speed_fractions": ()}
-    pc = PlannerConfig(limits=limits, dt=cfg.mpc.dt, horizon_steps=cfg.mpc.horizon,
-                       corner_exponent=cfg.corner_exponent, yaw_timing=cfg.yaw_timing, miss_grace=cfg.miss_grace,
-                       turn_speed_product=cfg.turn_speed_product, corner_speed_max=cfg.corner_v_max,
-                       run_out=0.0 if stop_and_go else cfg.run_out,
-                       **extra)
-    return StopAndGoPlanner(pc) if stop_and_go else LookaheadPlanner(pc)
 
 
 class MPCController(Controller):
@@ -227,8 +174,8 @@ class MPCController(Controller):
         self.counters = {k: np.zeros(B, dtype=int) for k in _COUNTERS}
         self.planners = [self._shared_planner] * B
 
-    def _make_planner(self):
-        return make_planner(self.cfg, self.stop_and_go)
+    def _make_planner(self) -> LookaheadPlanner:
+        return StopAndGoPlanner(self.cfg.planner) if self.stop_and_go else LookaheadPlanner(self.cfg.planner)
 
     # ----------------------------------------------------------------- reset
     def reset(self, env_ids, commands: Commands, state: RobotState) -> None:
@@ -259,7 +206,8 @@ class MPCController(Controller):
             self.planners[e] = self._make_planner()
             n = int(commands.num_goals[e])
             try:
-                self.planners[e].reset(np.asarray(commands.goals_w[e, :n], dtype=float), planar[e], t=float(state.time[e]))
+                goals = np.asarray(commands.goals_w[e, :n], dtype=float)
+                self.planners[e].reset(goals, planar[e], t=float(state.time[e]))
             except Exception:  # noqa: BLE001 — a planner failure holds this env's pose
                 self.counters["planner_errors"][e] += 1
                 self.holding[e] = True
@@ -320,55 +268,14 @@ class MPCController(Controller):
 
     def _reference(self, envs: np.ndarray, state: RobotState, commands: Commands | None) -> None:
         """Fill ``ref_pos``/``ref_vel (B, N+1, 3)`` of ``envs`` at t, t + dt, …, t + N dt from their planners."""
-        cfg = self.cfg
-        N, dt = cfg.mpc.horizon, cfg.mpc.dt
-        m = cfg.yaw_preview / dt
-        m_int = int(round(m)) if abs(m - round(m)) < 1e-9 else None  # preview on the horizon's grid
-        steps = N + 1 + (m_int if cfg.yaw_preview > 0 and m_int is not None else 0)
         planar = self._planar_state(state)
         for e in envs:
             planner = self.planners[e]
             if not self.holding[e] and planner is not None:
-                t = float(state.time[e])
+                k = None if commands is None else int(commands.k[e])
                 try:
-                    ref = planner.sample_horizon(t, dt, steps)
-                    if commands is not None and hasattr(planner, "update"):
-                        k = int(commands.k[e])
-                        if isinstance(planner, LookaheadPlanner):  # it can reuse the sample at t
-                            # the MPC tracks the previewed heading, so the robot's heading leads the
-                            # planner's by the preview's lead; judge (and replan) the heading net of it
-                            # (at 3 rad/s a 0.15-s lead is 0.45 rad, near replan_yaw_error)
-                            seen = planar[e].copy()
-                            lead = self._yaw_lead(planner, t, ref)
-                            if lead is not None:
-                                seen[2] -= lead[0]
-                                seen[5] -= lead[1]
-                            replanned = planner.update(t, seen, k,
-                                                       ref_now=Reference(ref.pos[0], ref.vel[0], ref.acc[0]))
-                        else:
-                            replanned = planner.update(t, planar[e], k) is not False
-                        if replanned:
-                            ref = planner.sample_horizon(t, dt, steps)
-                    pos, vel = np.array(ref.pos[:N + 1], dtype=float), np.array(ref.vel[:N + 1], dtype=float)
-                    traj = getattr(planner, "trajectory", None)
-                    if cfg.yaw_preview > 0 and cfg.preview_stops_at_goal and traj is not None:
-                        # heading leads the planner's yaw, but not past the current goal's heading
-                        # before its pass time (the direct switch wants that heading at the goal)
-                        ahead = traj.sample(self._preview_times(traj, t + dt * np.arange(N + 1)))
-                        pos[:, 2] = ahead.pos[:, 2]
-                        vel[:, 2] = ahead.vel[:, 2]
-                    elif cfg.yaw_preview > 0:  # heading leads the planner's yaw (see config)
-                        if m_int is not None:
-                            ahead_pos, ahead_vel = ref.pos[m_int:m_int + N + 1], ref.vel[m_int:m_int + N + 1]
-                        else:
-                            ahead = planner.sample_horizon(t + cfg.yaw_preview, dt, N + 1)
-                            ahead_pos, ahead_vel = ahead.pos, ahead.vel
-                        pos[:, 2] = np.asarray(ahead_pos, dtype=float)[:, 2]
-                        vel[:, 2] = np.asarray(ahead_vel, dtype=float)[:, 2]
-                    add_cross_track_feedback(vel, pos[0, :2] - planar[e, :2], cfg.cross_track_gain)
-                    if not (np.isfinite(pos).all() and np.isfinite(vel).all()):
-                        raise FloatingPointError("non-finite reference")
-                    self.ref_pos[e], self.ref_vel[e] = pos, vel
+                    self.ref_pos[e], self.ref_vel[e] = horizon_reference(planner, float(state.time[e]), planar[e],
+                                                                         k, self.cfg)
                     continue
                 except Exception:  # noqa: BLE001 — this env holds its pose from now on
                     self.counters["planner_errors"][e] += 1
@@ -380,26 +287,8 @@ class MPCController(Controller):
             self.ref_pos[e] = self.ref_hold[e]
             self.ref_vel[e] = 0.0
 
-    def _preview_times(self, traj, tau: np.ndarray) -> np.ndarray:
-        """Times at which the heading reference samples ``traj`` for times ``tau``: ``yaw_preview`` ahead, but
-        (``preview_stops_at_goal``) not past the current goal's pass time before it."""
-        ty = tau + self.cfg.yaw_preview
-        if self.cfg.preview_stops_at_goal:
-            t_goal = float(traj.segment_end_times[0])
-            ty = np.where(tau <= t_goal, np.minimum(ty, t_goal), ty)
-        return ty
-
-    def _yaw_lead(self, planner, t: float, ref) -> tuple[float, float] | None:
-        """(heading, yaw rate) by which the previewed yaw reference leads the planner's at ``t`` (None: no preview)."""
-        traj = getattr(planner, "trajectory", None)
-        if self.cfg.yaw_preview <= 0 or traj is None:
-            return None
-        ahead = traj.sample(self._preview_times(traj, np.array([t])))
-        return float(ahead.pos[0, 2] - ref.pos[0, 2]), float(ahead.vel[0, 2] - ref.vel[0, 2])
-
     def _act(self, state: RobotState, commands: Commands | None):
         cfg = self.cfg
-        B = state.num_envs
         t = state.time
         kin = self.kin.compute(state.base_pos_w, state.base_quat_w, state.base_lin_vel_b, state.base_ang_vel_b,
                                state.joint_pos, state.joint_vel)
@@ -420,8 +309,7 @@ class MPCController(Controller):
             moving = (speed > 0.05) | (np.abs(rv[:, 0, 2]) > 0.05) | (np.abs(rv[:, :, :2]).max((1, 2)) > 0.05)
             robot_moving = (state.planar_speed[envs] > 0.15) | (np.abs(state.yaw_rate[envs]) > 0.3)
             pose_err = np.hypot(*(state.base_pos_w[envs, :2] - self.ref_pos[envs, 0, :2]).T)
-            self.gait.standing[envs] = (cfg.stand_when_idle and not cfg.always_trot) & ~moving & ~robot_moving \
-                & (pose_err < 0.05)
+            self.gait.standing[envs] = (not cfg.always_trot) & ~moving & ~robot_moving & (pose_err < 0.05)
             self.gait.set_speed(speed, envs)
         self.gait.advance(t)
         stance = self.gait.stance()
@@ -444,8 +332,17 @@ class MPCController(Controller):
         if envs.size:
             self._solve_mpc(envs, state, kin, stance)
         self.calls += 1
+        tau, dq_des, kd = self._joint_commands(t, kin, stance, prog, t_sw)
+        out_ok = np.isfinite(tau).all(1) & np.isfinite(dq_des).all(1)
+        self.counters["controller_errors"][finite & ~out_ok] += 1
+        return tau, dq_des, kd, live & out_ok
 
-        # ---- joint torques
+    def _joint_commands(self, t: np.ndarray, kin, stance: np.ndarray, prog: np.ndarray, t_sw: np.ndarray):
+        """``tau, dq_des, kd (B, 12)``: stance legs ``−J_legᵀ f`` of the MPC forces due now, swing legs
+        Cartesian PD on the swing trajectory plus the legs' nonlinear effects, joint damping toward
+        the swing's joint velocity."""
+        cfg = self.cfg
+        B = t.shape[0]
         N = cfg.mpc.horizon
         k = np.clip(((t - self.t_solve) / cfg.mpc.dt + 1e-9).astype(int), 0, N - 1)
         f_now = self.forces[np.arange(B), k]  # (B, 4, 3)
@@ -465,9 +362,7 @@ class MPCController(Controller):
         kd = np.where(swing, cfg.swing.joint_kd, 0.0) * np.ones((B, 4, 3))
         tau = np.clip(tau, -go2.TORQUE_LIMIT, go2.TORQUE_LIMIT)
         dq_des = np.clip(dq_des, -go2.VELOCITY_LIMIT, go2.VELOCITY_LIMIT)
-        out_ok = np.isfinite(tau).all(1) & np.isfinite(dq_des).all(1)
-        self.counters["controller_errors"][finite & ~out_ok] += 1
-        return tau, dq_des, kd.reshape(B, 12), live & out_ok
+        return tau, dq_des, kd.reshape(B, 12)
 
     def _solve_mpc(self, envs: np.ndarray, state: RobotState, kin, stance: np.ndarray) -> None:
         cfg = self.cfg
