@@ -1,48 +1,33 @@
 """Learned policies as controllers: ``smoothturn`` and ``baseline`` (batched, TorchScript).
 
 A policy directory holds ``policy.pt`` (TorchScript: observation → action, normalizer inside) and
-``policy.json`` (metadata written by ``smoothturn train``: observation layout, n, gains, action
-scale, default joint positions, training thresholds), and ``policy.onnx`` (the same network for
-ONNX runtimes; :mod:`smoothturn.rl.export`). The shipped ones live in ``assets/policies/<name>/``
-(package data: ``smoothturn/assets/policies/<name>/`` once installed); ``--controller
-smoothturn:path/to/dir`` loads another one.
+``policy.json`` (:class:`smoothturn.rl.policy_meta.PolicyMeta`, written by ``smoothturn train``:
+observation layout, n, gains, action scale, default joint positions, training thresholds), and
+``policy.onnx`` (the same network for ONNX runtimes; :mod:`smoothturn.rl.export`). The shipped
+ones live in ``assets/policies/<name>/`` (package data: ``smoothturn/assets/policies/<name>/`` once
+installed); ``--controller smoothturn:path/to/dir`` loads another one.
 """
 from __future__ import annotations
 
 import hashlib
 import io
-import json
 from pathlib import Path
 
 import numpy as np
 
-from smoothturn import go2
 from smoothturn.rl import obs as obs_mod
+from smoothturn.rl.policy_meta import META_FILE, PolicyLoadError, PolicyMeta, read_policy_dir
 from smoothturn.sim import MotorCommand, RobotState
 
 from .base import Commands, Controller, register
+
+__all__ = ["ASSETS", "PolicyController", "PolicyLoadError", "read_policy_dir"]
 
 #: The shipped policies. In a source tree or an editable install this is the repository's
 #: ``assets/policies`` (beside ``controllers/``); in a wheel or a non-editable install it is
 #: ``smoothturn/assets/policies`` (beside ``smoothturn/controllers/``), where pyproject.toml puts the
 #: same files as package data. One expression finds both.
 ASSETS = Path(__file__).resolve().parent.parent / "assets" / "policies"
-
-
-class PolicyLoadError(ValueError):
-    """A policy directory that is missing, broken, or made for another observation layout."""
-
-
-def read_policy_dir(path: Path, error: type[Exception] = PolicyLoadError) -> tuple[Path, dict]:
-    """``(policy.pt path, policy.json contents)`` of a policy directory; raises ``error`` naming a
-    missing file or invalid JSON."""
-    pt, meta_path = path / "policy.pt", path / "policy.json"
-    if not pt.exists() or not meta_path.exists():
-        raise error(f"{path}: expected policy.pt and policy.json (from `smoothturn train`)")
-    try:
-        return pt, json.loads(meta_path.read_text())
-    except json.JSONDecodeError as exc:
-        raise error(f"{meta_path}: invalid JSON ({exc})") from None
 
 
 class PolicyController(Controller):
@@ -57,40 +42,23 @@ class PolicyController(Controller):
         if path.is_file():
             path = path.parent
         pt, meta = read_policy_dir(path)
-        meta_path = path / "policy.json"
-        n = int(meta.get("n_lookahead", -1))
-        if meta.get("obs_version") != obs_mod.OBS_VERSION:
-            raise PolicyLoadError(f"{meta_path}: observation version {meta.get('obs_version')!r}, this controller reads "
-                                  f"version {obs_mod.OBS_VERSION} (smoothturn.rl.obs); retrain or export again")
-        time_left = ["time_left", 1] in (meta.get("obs_layout") or [])
-        want = obs_mod.layout(n, time_left)
-        if meta.get("obs_layout") != [list(x) for x in want] or meta.get("obs_dim") != obs_mod.obs_dim(n, time_left):
-            raise PolicyLoadError(f"{meta_path}: observation layout {meta.get('obs_layout')} does not match this "
-                                  f"controller's layout for n={n} ({want}); retrain or export again")
-        for key, want in (("kp", obs_mod.KP), ("kd", obs_mod.KD), ("action_scale", obs_mod.ACTION_SCALE)):
-            if abs(float(meta.get(key, float("nan"))) - want) > 1e-9:
-                raise PolicyLoadError(f"{meta_path}: {key}={meta.get(key)} but this controller uses {want}")
-        if not np.allclose(meta.get("default_joint_pos", []), go2.DEFAULT_JOINT_POS):
-            raise PolicyLoadError(
-                f"{meta_path}: default joint positions differ from smoothturn.go2.DEFAULT_JOINT_POS: the policy was "
-                f"trained at another stand pose ({np.round(meta.get('default_joint_pos', []), 3).tolist()} against "
-                f"{go2.DEFAULT_JOINT_POS.tolist()}; the pose changed on 2026-12-13, docs/training.md); retrain it "
-                "or use the smoothturn version it was trained with")
-        if expected_task is not None and meta.get("task") != expected_task:
-            raise PolicyLoadError(f"{meta_path}: a {meta.get('task')!r} policy, expected {expected_task!r}")
+        meta_path = path / META_FILE
+        meta.check_compatible(str(meta_path))
+        if expected_task is not None and meta.task != expected_task:
+            raise PolicyLoadError(f"{meta_path}: a {meta.task!r} policy, expected {expected_task!r}")
         blob = pt.read_bytes()  # read once: loaded and hashed (fingerprint)
         try:
             self.net = torch.jit.load(io.BytesIO(blob), map_location="cpu").eval()
         except Exception as exc:  # noqa: BLE001 - torch raises many kinds
             raise PolicyLoadError(f"{pt}: cannot load TorchScript policy ({exc})") from None
         self._fingerprint = hashlib.sha256(blob + meta_path.read_bytes()).hexdigest()[:16]
-        self.meta = meta
+        self.meta: PolicyMeta = meta
         self.path = path
         self.name = name
-        self.n_lookahead = n
-        self.time_left = time_left  #: the policy reads the remaining time (the paper's observation)
-        self.control_dt = float(meta.get("control_dt", 0.02))
-        self.action_clip = float(meta.get("action_clip", 5.0))
+        self.n_lookahead = meta.n_lookahead
+        self.time_left = meta.time_left  #: the policy reads the remaining time (the paper's observation)
+        self.control_dt = meta.control_dt
+        self.action_clip = meta.action_clip
         self._torch = torch
         self._last_action = np.zeros((0, 12))
         self._last_contact = np.zeros((0, 4), dtype=bool)
@@ -112,7 +80,7 @@ class PolicyController(Controller):
     def observation(self, state: RobotState, commands: Commands) -> np.ndarray:
         """The policy's ``(B, 47 + 3n)`` observation (see :mod:`smoothturn.rl.obs`)."""
         self._ensure(state.num_envs)
-        contact = state.foot_contact | self._last_contact
+        contact = obs_mod.filtered_contact(state.foot_contact, self._last_contact)
         t_left = None
         if self.time_left:
             t_left = np.clip(commands.time_left / np.maximum(commands.episode_length, 1e-9), 0.0, 1.0)
@@ -127,7 +95,7 @@ class PolicyController(Controller):
         a = np.clip(a, -self.action_clip, self.action_clip)
         self._last_action = a
         self._last_contact = state.foot_contact.copy()
-        return MotorCommand.pd(obs_mod.action_to_targets(a), obs_mod.KP, obs_mod.KD)
+        return obs_mod.action_command(a)
 
 
 def _factory(name: str):
@@ -140,4 +108,4 @@ def _factory(name: str):
 # Always in the default comparison: a shipped policy that is missing or broken is an error there
 # (smoothturn.eval.default_controllers), never a comparison without it.
 for _name in ("smoothturn", "baseline"):
-    register(_name, _factory(_name), default=True)
+    register(_name, _factory(_name), default=True, takes_arg=True)

@@ -55,6 +55,13 @@ class MotorCommand:
         ones = np.ones_like(q)
         return cls(q, np.zeros_like(q), kp * ones, kd * ones, np.zeros_like(q) if tau is None else tau)
 
+    @classmethod
+    def stand(cls, num_envs: int, kp: float = go2.STAND_KP, kd: float = go2.STAND_KD) -> MotorCommand:
+        """PD to the stand pose :data:`smoothturn.go2.DEFAULT_JOINT_POS` for ``num_envs`` robots, at
+        the stand gains by default (what the `stand` controller, the evaluator's settle and the
+        MPC's fallback hold)."""
+        return cls.pd(np.tile(go2.DEFAULT_JOINT_POS, (num_envs, 1)), kp, kd)
+
     def as_arrays(self, num_envs: int) -> tuple[np.ndarray, ...]:
         """Fields broadcast to ``(num_envs, 12)`` float arrays; raises on a wrong shape."""
         out = []
@@ -187,7 +194,7 @@ class Simulation:
 
     >>> sim = Simulation(4, seed=0)
     >>> state = sim.reset()
-    >>> state = sim.step(MotorCommand.pd(np.tile(go2.DEFAULT_JOINT_POS, (4, 1)), 25.0, 0.6))
+    >>> state = sim.step(MotorCommand.stand(4))
     """
 
     def __init__(self, num_envs: int, config: SimConfig = SimConfig(),

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import ClassVar
 
 import numpy as np
 
@@ -63,21 +64,22 @@ class Thresholds:
             values.append(v)
         return cls.from_deg(*values)
 
-    _JSON_KEYS = ("xy", "yaw_deg", "xy_stop", "yaw_stop_deg")
+    #: The keys of :meth:`to_json`, in file order [m, deg, m, deg].
+    JSON_KEYS: ClassVar[tuple[str, str, str, str]] = ("xy", "yaw_deg", "xy_stop", "yaw_stop_deg")
 
     def to_json(self) -> dict:
-        """``{"xy", "yaw_deg", "xy_stop", "yaw_stop_deg"}`` [m, deg] for files: infinity as the
-        string ``"inf"`` (JSON has no Infinity), values rounded to 9 decimals."""
-        return {"xy": json_number(self.xy), "yaw_deg": json_number(math.degrees(self.yaw)),
-                "xy_stop": json_number(self.xy_stop), "yaw_stop_deg": json_number(math.degrees(self.yaw_stop))}
+        """``{"xy", "yaw_deg", "xy_stop", "yaw_stop_deg"}`` (:data:`JSON_KEYS`) [m, deg] for files:
+        infinity as the string ``"inf"`` (JSON has no Infinity), values rounded to 9 decimals."""
+        values = (self.xy, math.degrees(self.yaw), self.xy_stop, math.degrees(self.yaw_stop))
+        return {k: json_number(v) for k, v in zip(self.JSON_KEYS, values, strict=True)}
 
     @classmethod
     def from_json(cls, d: dict) -> Thresholds:
         """Inverse of :meth:`to_json`."""
         try:
-            return cls.from_deg(*(float(d[k]) for k in cls._JSON_KEYS))
+            return cls.from_deg(*(float(d[k]) for k in cls.JSON_KEYS))
         except (KeyError, TypeError, ValueError):
-            raise ValueError(f"bad thresholds {d!r}: expected keys {list(cls._JSON_KEYS)} with numbers or 'inf'") from None
+            raise ValueError(f"bad thresholds {d!r}: expected keys {list(cls.JSON_KEYS)} with numbers or 'inf'") from None
 
     @classmethod
     def from_any(cls, v) -> Thresholds:

@@ -2,15 +2,14 @@
 
 One control step, top to bottom (:meth:`NavEnv.step`): action → joint targets → ``MotorCommand``
 → ``Simulation.step`` (decimation 4 at dt 0.005: 50 Hz) → goal tracker update (reach conditions)
-→ reward terms (one function each below, weight and parameters in ``EnvConfig.rewards``) → terminations
+→ reward terms (:mod:`smoothturn.rl.rewards`, weights and parameters in ``EnvConfig.rewards``) → terminations
 (falls) and timeouts → resets with fresh goals from the sampler at the curriculum's level →
 observations (:mod:`smoothturn.rl.obs`).
 """
 from __future__ import annotations
 
-import importlib
 import time
-from collections.abc import Callable, Mapping
+from collections.abc import Mapping
 from dataclasses import asdict, astuple, dataclass, field, fields, replace
 from typing import Any
 
@@ -20,7 +19,8 @@ from tensordict import TensorDict
 
 from smoothturn import go2
 from smoothturn.rl import obs as obs_mod
-from smoothturn.sim import MotorCommand, Randomization, RobotState, SimConfig, Simulation
+from smoothturn.rl.rewards import BASELINE_REWARDS, SMOOTHTURN_REWARDS, RewardContext, RewardTerm, seq
+from smoothturn.sim import Randomization, RobotState, SimConfig, Simulation
 from smoothturn.task import (
     TRAIN_THRESHOLDS,
     Curriculum,
@@ -28,244 +28,9 @@ from smoothturn.task import (
     GoalSampler,
     GoalTracker,
     SamplerConfig,
-    SeqRewardConfig,
     Thresholds,
-    pose_error,
-    sequential_reward,
-    single_goal_tracking,
     wrap_to_pi,
 )
-
-
-# ----------------------------------------------------------------------------- reward terms
-@dataclass
-class RewardContext:
-    """What a reward term may read at one control step, after the physics and the goal update.
-
-    Arrays are batch-first over the ``B`` envs; ``pose_w`` is (x, y, yaw) [m, rad] and
-    ``heading_err`` is robot yaw − current goal yaw, wrapped to (−π, π].
-    """
-
-    state: RobotState
-    tau: np.ndarray  #: (B, 12) PD torque of this step's command at the new state [N·m]
-    fallen: np.ndarray  #: (B,) bool
-    actions: np.ndarray  #: (B, 12) this step's (clipped) actions
-    last_actions: np.ndarray  #: (B, 12)
-    last_dq: np.ndarray  #: (B, 12) joint velocities one control step earlier [rad/s]
-    dt: float  #: control step [s]
-    tracker: GoalTracker
-    goal_w: np.ndarray  #: (B, 3) current goal
-    d_xy: np.ndarray  #: (B,) distance to the current goal [m]
-    heading_err: np.ndarray  #: (B,) [rad]
-    t_left: np.ndarray  #: (B,) remaining episode time [s]
-    t_elapsed: np.ndarray  #: (B,) time since the episode started [s]
-    joint_range: np.ndarray  #: (12, 2) hard joint limits [rad]
-
-
-# Each term maps a RewardContext (and its parameters) to (B,) per-second values; the env adds
-# weight × value × dt. Task terms first, then regularization (legged_gym / ABS forms).
-
-def seq(ctx, lambda_theta: float, sigma_theta: float, sigma_g: float):
-    """SmoothTurn's sequential goal-reaching reward (paper Eqs. 4-6), in (0, 1]."""
-    e = pose_error(ctx.d_xy, np.abs(ctx.heading_err), lambda_theta, sigma_theta)
-    return sequential_reward(ctx.tracker.k, ctx.tracker.num_goals, e, sigma_g)
-
-
-def progress(ctx, v_cap: float):
-    """Planar velocity toward the current goal [m/s], clipped to ±``v_cap``; 0 once all goals are reached."""
-    pose, goal = ctx.state.pose_w, ctx.goal_w
-    d = goal[:, :2] - pose[:, :2]
-    u = d / np.maximum(np.linalg.norm(d, axis=1, keepdims=True), 1e-6)
-    rate = np.clip(np.sum(ctx.state.base_lin_vel_w[:, :2] * u, axis=1), -v_cap, v_cap)
-    return np.where(ctx.tracker.done, 0.0, rate)
-
-
-def heading_progress(ctx, w_cap: float, radius: float):
-    """Rate at which ``|heading_err|`` shrinks [rad/s], clipped to ±``w_cap``, within ``radius`` m
-    of the goal; 0 farther away."""
-    rate = np.clip(-np.sign(ctx.heading_err) * ctx.state.yaw_rate, -w_cap, w_cap)
-    return np.where(ctx.d_xy < radius, rate, 0.0)
-
-
-def goal_position(ctx, sigma: float, gate_s: float):
-    """ABS position tracking ``ρ_σ(d_xy)`` in the last ``gate_s`` seconds, ÷ ``gate_s`` (paper Eq. 1)."""
-    return single_goal_tracking(ctx.d_xy, sigma, ctx.t_left, gate_s)
-
-
-def goal_heading(ctx, sigma: float, gate_s: float, within: float):
-    """ABS heading tracking ``ρ_σ(|Δθ|)`` in the last ``gate_s`` seconds, only within ``within`` m."""
-    return single_goal_tracking(np.abs(ctx.heading_err), sigma, ctx.t_left, gate_s) * (ctx.d_xy < within)
-
-
-def agility(ctx, v_max: float, heading_tol: float, radius: float):
-    """ABS: forward speed / ``v_max`` while the goal's bearing is within ``heading_tol`` rad and
-    d > ``radius``; 1 inside ``radius``."""
-    far = np.clip(ctx.state.base_lin_vel_b[:, 0], 0, None) / v_max * (np.abs(_goal_bearing(ctx)) < heading_tol)
-    return np.where(ctx.d_xy > radius, far, 1.0)
-
-
-def _goal_bearing(ctx):
-    """(B,) direction to the goal relative to the robot's heading, wrapped to (−π, π] [rad]."""
-    pose, goal = ctx.state.pose_w, ctx.goal_w
-    return wrap_to_pi(np.arctan2(goal[:, 1] - pose[:, 1], goal[:, 0] - pose[:, 0]) - pose[:, 2])
-
-
-def stall(ctx, speed: float, yaw_rate: float, distance: float, facing_cos: float | None = None):
-    """ABS ``nomove``: 1 when slower than ``speed`` and ``yaw_rate`` while farther than ``distance``
-    from the goal; with ``facing_cos``, only while the goal's bearing has a cosine below it (facing away)."""
-    st = ctx.state
-    still = (st.planar_speed < speed) & (np.abs(st.yaw_rate) < yaw_rate) & (ctx.d_xy > distance)
-    if facing_cos is not None:
-        still &= np.cos(_goal_bearing(ctx)) < facing_cos
-    return still.astype(float)
-
-
-def stand(ctx, radius: float, yaw: float, gate_s: float | None = None, bias: tuple | None = None):
-    """ABS ``stand_still_pos``: joint pose error from the default pose (+ ``bias`` per (hip, thigh,
-    calf), ABS: (0, 0.2, −0.3)) when at the goal (d < ``radius``, |Δθ| < ``yaw``); with ``gate_s``,
-    only in the episode's last ``gate_s`` seconds and ÷ ``gate_s`` (ABS's duration mask)."""
-    near = (ctx.d_xy < radius) & (np.abs(ctx.heading_err) < yaw)
-    target = go2.DEFAULT_JOINT_POS if bias is None else go2.DEFAULT_JOINT_POS + np.tile(bias, 4)
-    r = np.sum(np.abs(ctx.state.joint_pos - target), axis=1) * near
-    if gate_s is not None:
-        r = r * (ctx.t_left < gate_s) / gate_s
-    return r
-
-
-def torques(ctx):
-    """Sum of squared joint torques [N²m²]."""
-    return np.sum(ctx.tau ** 2, axis=1)
-
-
-def joint_vel(ctx):
-    """Sum of squared joint velocities."""
-    return np.sum(ctx.state.joint_vel ** 2, axis=1)
-
-
-def joint_acc(ctx):
-    """Sum of squared joint accelerations (finite difference over one control step)."""
-    return np.sum(((ctx.state.joint_vel - ctx.last_dq) / ctx.dt) ** 2, axis=1)
-
-
-def action_rate(ctx):
-    """Sum of squared action changes."""
-    return np.sum((ctx.actions - ctx.last_actions) ** 2, axis=1)
-
-
-def lin_vel_z(ctx):
-    """Squared vertical base velocity."""
-    return ctx.state.base_lin_vel_b[:, 2] ** 2
-
-
-def ang_vel_xy(ctx):
-    """Squared roll and pitch rates."""
-    return np.sum(ctx.state.base_ang_vel_b[:, :2] ** 2, axis=1)
-
-
-def orientation(ctx):
-    """Squared horizontal components of projected gravity (tilt)."""
-    return np.sum(ctx.state.projected_gravity_b[:, :2] ** 2, axis=1)
-
-
-def joint_pos_limits(ctx, soft: float):
-    """Radians beyond the soft joint limits (the middle ``soft`` fraction of each joint's range)."""
-    lo, hi = ctx.joint_range[:, 0], ctx.joint_range[:, 1]
-    mid, half = (lo + hi) / 2, (hi - lo) / 2
-    q = ctx.state.joint_pos
-    return np.sum(np.clip(mid - soft * half - q, 0, None) + np.clip(q - (mid + soft * half), 0, None), axis=1)
-
-
-def joint_vel_limits(ctx, soft: float):
-    """rad/s beyond ``soft`` × the joint speed limits."""
-    return np.sum(np.clip(np.abs(ctx.state.joint_vel) - soft * go2.VELOCITY_LIMIT, 0, None), axis=1)
-
-
-def torque_limits(ctx, soft: float):
-    """N·m beyond ``soft`` × the torque limits."""
-    return np.sum(np.clip(np.abs(ctx.tau) - soft * go2.TORQUE_LIMIT, 0, None), axis=1)
-
-
-def no_contact(ctx, after_s: float = 0.0):
-    """1 when no foot touches the ground (after the episode's first ``after_s`` seconds; ABS 0.5)."""
-    r = (~ctx.state.foot_contact.any(axis=1)).astype(float)
-    return r * (ctx.t_elapsed > after_s) if after_s > 0 else r
-
-
-def termination(ctx, near_goal_extra: float = 0.0, gate_s: float = 1.0, radius: float = 0.5):
-    """1 on a fall; ABS adds ``near_goal_extra`` (4: a 5× penalty) for a fall within ``radius`` of
-    the goal in the episode's last ``gate_s`` seconds (× 1/``gate_s``, its duration mask)."""
-    r = ctx.fallen.astype(float)
-    if near_goal_extra:
-        r = r * (1.0 + near_goal_extra * (ctx.t_left < gate_s) / gate_s * (ctx.d_xy < radius))
-    return r
-
-
-@dataclass(frozen=True)
-class RewardTerm:
-    """One reward term: ``weight × func(ctx, **params) × dt`` per control step.
-
-    ``func`` is a callable or its ``"module:name"`` (imported at once); weights are per second (legged_gym/ABS
-    convention); a weight of 0 switches the term off. ``clip=False`` keeps the term out of
-    ``only_positive_rewards``' clip at 0 (the fall penalty must stay negative).
-    """
-
-    func: Callable
-    weight: float
-    params: Mapping[str, Any] = field(default_factory=dict)
-    clip: bool = True
-
-    def __post_init__(self):
-        if isinstance(self.func, str):  # "module:name" from a config file
-            module, _, name = self.func.partition(":")
-            try:
-                func = getattr(importlib.import_module(module), name)
-            except (ImportError, AttributeError, ValueError) as exc:
-                raise ValueError(f"reward function {self.func!r} not found ({exc}); expected 'module:function'") \
-                    from None
-            object.__setattr__(self, "func", func)
-        if not callable(self.func):
-            raise ValueError(f"reward function {self.func!r} is not callable")
-
-    def to_dict(self) -> dict:
-        return {"func": f"{self.func.__module__}:{self.func.__qualname__}", "weight": self.weight,
-                "params": dict(self.params), "clip": self.clip}
-
-
-#: Regularization shared by both policies (ABS's values), in this order after the task terms.
-REGULARIZATION = {
-    "torques": RewardTerm(torques, -5e-4),
-    "joint_vel": RewardTerm(joint_vel, -5e-4),
-    "joint_acc": RewardTerm(joint_acc, -2e-7),
-    "action_rate": RewardTerm(action_rate, -0.01),
-    "lin_vel_z": RewardTerm(lin_vel_z, -2.0),
-    "ang_vel_xy": RewardTerm(ang_vel_xy, -0.05),
-    "orientation": RewardTerm(orientation, -20.0),
-    "joint_pos_limits": RewardTerm(joint_pos_limits, -20.0, {"soft": 0.95}),
-    "joint_vel_limits": RewardTerm(joint_vel_limits, -20.0, {"soft": 0.9}),
-    "torque_limits": RewardTerm(torque_limits, -20.0, {"soft": 0.85}),
-    "no_contact": RewardTerm(no_contact, -20.0),
-    "termination": RewardTerm(termination, -100.0, clip=False),
-}
-#: SmoothTurn: the paper's sequential reward (weight ours) plus our ``progress`` shaping term
-#: (docs/training.md gives the reasons and the measurements behind every weight that is not ABS's).
-SMOOTHTURN_REWARDS = {
-    "seq": RewardTerm(seq, 10.0, asdict(SeqRewardConfig())),
-    "progress": RewardTerm(progress, 2.0, {"v_cap": 3.0}),
-    **REGULARIZATION,
-}
-#: The single-goal baseline: ABS's terms (``goal_position`` twice: soft and tight; heading,
-#: agility, stall, stand) plus ``progress`` and ``heading_progress`` (ours; docs/training.md).
-BASELINE_REWARDS = {
-    "progress": RewardTerm(progress, 5.0, {"v_cap": 3.0}),
-    "heading_progress": RewardTerm(heading_progress, 5.0, {"w_cap": 3.0, "radius": 0.5}),
-    "pos_soft": RewardTerm(goal_position, 60.0, {"sigma": 2.0, "gate_s": 2.0}),
-    "pos_tight": RewardTerm(goal_position, 60.0, {"sigma": 0.5, "gate_s": 1.0}),
-    "heading": RewardTerm(goal_heading, 30.0, {"sigma": 1.0, "gate_s": 2.0, "within": 2.0}),
-    "agility": RewardTerm(agility, 10.0, {"v_max": 4.5, "heading_tol": 1.0, "radius": 0.5}),
-    "stall": RewardTerm(stall, -20.0, {"speed": 0.1, "yaw_rate": 0.1, "distance": 2.0}),
-    "stand": RewardTerm(stand, -1.0, {"radius": 0.25, "yaw": 0.5}),
-    **REGULARIZATION,
-}
 
 
 @dataclass(frozen=True)
@@ -443,7 +208,7 @@ class NavEnv:
         a = np.clip(actions.detach().cpu().numpy().astype(np.float64), -cfg.action_clip, cfg.action_clip)
         self.last_actions = self.actions
         self.actions = a
-        cmd = MotorCommand.pd(obs_mod.action_to_targets(a), obs_mod.KP, obs_mod.KD)
+        cmd = obs_mod.action_command(a)
         t_phys = time.perf_counter()
         st = self.sim.step(cmd)
         self.last_physics_time = time.perf_counter() - t_phys
@@ -488,12 +253,24 @@ class NavEnv:
         t, self._physics_time = self._physics_time, 0.0
         return t
 
+    def reset_episodes(self, ids, goals_w: np.ndarray, start_poses_w: np.ndarray | None = None,
+                       seeds=None) -> TensorDict:
+        """Start new episodes in envs ``ids`` (E,) at given goals ``(E, N, 3)`` and start poses
+        ``(E, 3)`` [m, m, rad] (default the origin), their randomization drawn from ``seeds`` (E,) as
+        :meth:`Simulation.reset` does (default the env's own generator): replays and tests. Returns
+        the observations."""
+        ids = np.atleast_1d(np.asarray(ids, dtype=np.int64))
+        self.state = self._reset_envs(ids, goals_w, start_poses_w, seeds)
+        self._obs = self._compute_obs(self.state)
+        return self._obs
+
     # ----------------------------------------------------------------- internals
-    def _reset_envs(self, ids: np.ndarray) -> RobotState:
-        starts = np.zeros((ids.size, 3))
-        st = self.sim.reset(ids, starts)
-        goals = self.sampler.sample(self.rng, st.pose_w[ids], self.cfg.num_goals, self.curriculum.c)
-        self.tracker.reset(ids, goals)
+    def _reset_envs(self, ids: np.ndarray, goals_w=None, start_poses_w=None, seeds=None) -> RobotState:
+        starts = np.zeros((ids.size, 3)) if start_poses_w is None else start_poses_w
+        st = self.sim.reset(ids, starts, seeds=seeds)
+        if goals_w is None:
+            goals_w = self.sampler.sample(self.rng, st.pose_w[ids], self.cfg.num_goals, self.curriculum.c)
+        self.tracker.reset(ids, goals_w)
         if len(self._threshold_choices) > 1:
             self._threshold_idx[ids] = self.rng.integers(0, len(self._threshold_choices), ids.size)
             cols = self._threshold_table[self._threshold_idx].T
@@ -526,31 +303,40 @@ class NavEnv:
         return out
 
     def _rewards(self, st: RobotState, tau, fallen) -> np.ndarray:
-        """Sum of ``weight × term × dt`` over the active terms (per-term sums kept for the log)."""
+        """Sum of ``weight × term × dt`` over the active terms (per-term sums kept for the log).
+
+        A term that gives a non-finite value raises FloatingPointError naming it and the envs: a
+        reward is never silently replaced (rsl-rl's ``check_for_nan`` would stop the run anyway)."""
         pose = st.pose_w
         goal = self.tracker.current_goal_w()
+        steps = self.episode_length_buf.numpy()
         ctx = RewardContext(
             state=st, tau=tau, fallen=fallen, actions=self.actions, last_actions=self.last_actions,
             last_dq=self.last_dq, dt=self.dt, tracker=self.tracker, goal_w=goal,
             d_xy=np.linalg.norm(goal[:, :2] - pose[:, :2], axis=1), heading_err=wrap_to_pi(pose[:, 2] - goal[:, 2]),
-            t_left=(self.max_episode_length - self.episode_length_buf.numpy()) * self.dt,
-            t_elapsed=self.episode_length_buf.numpy() * self.dt, joint_range=self.joint_range)
+            t_left=(self.max_episode_length - steps) * self.dt, t_elapsed=steps * self.dt,
+            joint_range=self.joint_range)
         total = np.zeros(self.num_envs)
         unclipped = np.zeros(self.num_envs)
+        bad = []
         for name, weight, func, params, clip in self.reward_terms:
             r = weight * func(ctx, **params) * self.dt
+            if not np.isfinite(r).all():
+                bad.append(f"{name} (envs {np.flatnonzero(~np.isfinite(r)).tolist()[:8]})")
             self._episode_sums[name] += r
             if clip:
                 total += r
             else:
                 unclipped += r
+        if bad:
+            raise FloatingPointError(f"non-finite reward term(s): {', '.join(bad)}")
         if self.cfg.only_positive_rewards:
             total = np.clip(total, 0.0, None)
-        return np.nan_to_num(total + unclipped, nan=0.0, posinf=0.0, neginf=0.0)
+        return total + unclipped
 
     def _compute_obs(self, st: RobotState) -> TensorDict:
         B = self.num_envs
-        contact_filt = st.foot_contact | self.last_contact
+        contact_filt = obs_mod.filtered_contact(st.foot_contact, self.last_contact)
         t_left = 1.0 - self.episode_length_buf.numpy() / self.max_episode_length
         look = self.tracker.lookahead(st.pose_w)
         clean = obs_mod.policy_observation(contact_filt, st.base_ang_vel_b, st.projected_gravity_b, st.joint_pos,

@@ -29,6 +29,7 @@ import torch
 from torch import nn
 
 from smoothturn.fileio import atomic_path
+from smoothturn.rl.policy_meta import PolicyMeta, read_policy_dir
 
 ONNX_INPUT, ONNX_OUTPUT = "obs", "actions"
 OPSET = 18
@@ -106,9 +107,7 @@ def sample_observations(script, num: int = 256, seed: int = 0) -> np.ndarray:
     return (mean + 3.0 * std * rng.standard_normal((num, mean.size))).astype(np.float32)
 
 
-def _load(policy_dir: Path):
-    from smoothturn.controllers.policy import read_policy_dir
-
+def _load(policy_dir: Path) -> tuple[torch.jit.ScriptModule, PolicyMeta]:
     pt, meta = read_policy_dir(policy_dir, PolicyExportError)
     try:
         script = torch.jit.load(str(pt), map_location="cpu").eval()
@@ -165,7 +164,7 @@ def export_onnx(policy_dir: str | Path, samples: int = 256, atol: float = 1e-4) 
         _torch_export(module, obs.shape[1], tmp)
         model = onnx.load(str(tmp))
         del model.metadata_props[:]
-        for key, value in meta.items():
+        for key, value in meta.to_json().items():
             model.metadata_props.add(key=str(key), value=json.dumps(value))
         onnx.checker.check_model(model)
         err = float(np.max(np.abs(onnx_actions(model, obs) - ref)))

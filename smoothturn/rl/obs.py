@@ -8,7 +8,7 @@ Layout (47 + 3n floats, in table order; 46 + 3n without ``time_left``, see below
 ====================  ====  =====================================================  ==================
 term                  size  value                                                  training noise [1]
 ====================  ====  =====================================================  ==================
-foot_contact            4   filtered contacts (this or the previous step), 0/1      0
+foot_contact            4   :func:`filtered_contact` (this or the previous step)    0
 base_ang_vel_b          3   gyro [rad/s] × 0.25                                     0.2 rad/s
 projected_gravity_b     3   unit gravity direction in the base frame                0.05
 joint_pos              12   q − q0 [rad]                                            0.01 rad
@@ -34,6 +34,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from smoothturn import go2
+from smoothturn.sim import MotorCommand
 
 #: Version of the observation contract below; bump it when a term, its order, scale or meaning changes.
 OBS_VERSION = 1
@@ -143,6 +144,12 @@ def noise_scale(n_lookahead: int, time_left: bool = True) -> np.ndarray:
                            for t in terms(n_lookahead, time_left)]).astype(np.float32)
 
 
+def filtered_contact(contact: np.ndarray, last_contact: np.ndarray) -> np.ndarray:
+    """``(B, 4)`` bool foot contacts as the policies read them: in contact at this control step or
+    the previous one (a foot that bounces for one step still counts as down)."""
+    return contact | last_contact
+
+
 def policy_observation(contact_filt, ang_vel_b, gravity_b, joint_pos, joint_vel, last_action, time_left_frac,
                        lookahead_b) -> np.ndarray:
     """``(B, 47 + 3n)`` float32 observation from batch-first arrays (see the module table);
@@ -163,5 +170,11 @@ def policy_observation(contact_filt, ang_vel_b, gravity_b, joint_pos, joint_vel,
 
 
 def action_to_targets(action: np.ndarray) -> np.ndarray:
-    """Joint position targets ``q0 + ACTION_SCALE · a`` (B, 12)."""
+    """Joint position targets ``q0 + ACTION_SCALE · a`` (B, 12) [rad]."""
     return go2.DEFAULT_JOINT_POS + ACTION_SCALE * action
+
+
+def action_command(action: np.ndarray) -> MotorCommand:
+    """The motor command of ``(B, 12)`` (clipped) policy actions: PD to :func:`action_to_targets`
+    at ``KP``, ``KD``, zero target velocity and feed-forward torque."""
+    return MotorCommand.pd(action_to_targets(action), KP, KD)

@@ -32,11 +32,11 @@ import numpy as np
 import torch
 from rsl_rl.runners import OnPolicyRunner
 
-from smoothturn import go2
 from smoothturn.fileio import atomic_path
 from smoothturn.rl import obs as obs_mod
 from smoothturn.rl.env import EnvConfig, NavEnv
 from smoothturn.rl.export import export_onnx
+from smoothturn.rl.policy_meta import PolicyMeta
 
 
 @dataclass(frozen=True)
@@ -221,25 +221,10 @@ def export_policy(out_dir: Path, runner, env_cfg: EnvConfig, extra: dict) -> Pat
     ``policy.json``, and from those ``policy.onnx`` (:func:`smoothturn.rl.export.export_onnx`,
     checked against the TorchScript)."""
     runner.export_policy_to_jit(str(out_dir), "policy.pt")
-    meta = {
-        "task": env_cfg.task,
-        "obs_version": obs_mod.OBS_VERSION,
-        "obs_dim": obs_mod.obs_dim(env_cfg.n_lookahead, env_cfg.actor_time_left),
-        "obs_layout": obs_mod.layout(env_cfg.n_lookahead, env_cfg.actor_time_left),
-        "n_lookahead": env_cfg.n_lookahead,
-        "num_goals": env_cfg.num_goals,
-        "default_joint_pos": go2.DEFAULT_JOINT_POS.tolist(),
-        "joint_names": list(go2.JOINT_NAMES),
-        "kp": obs_mod.KP, "kd": obs_mod.KD, "action_scale": obs_mod.ACTION_SCALE,
-        "control_dt": env_cfg.sim.control_dt,
-        "ang_vel_scale": obs_mod.ANG_VEL_SCALE, "joint_vel_scale": obs_mod.JOINT_VEL_SCALE,
-        "action_clip": env_cfg.action_clip,
-        "episode_length_s": env_cfg.episode_length_s,
-        "train_thresholds": env_cfg.thresholds.to_json(),
-        "train_threshold_mix": [t.to_json() for t in env_cfg.threshold_mix],
-        **extra,
-    }
-    (out_dir / "policy.json").write_text(json.dumps(meta, indent=2, allow_nan=False))
+    PolicyMeta.for_training(
+        env_cfg.task, env_cfg.n_lookahead, env_cfg.num_goals, env_cfg.actor_time_left, env_cfg.sim.control_dt,
+        env_cfg.action_clip, env_cfg.episode_length_s, env_cfg.thresholds, env_cfg.threshold_mix, **extra,
+    ).write(out_dir)
     export_onnx(out_dir)
     return out_dir / "policy.pt"
 
@@ -388,15 +373,21 @@ def _stop_on_signals(runner: TrainingRunner) -> dict:
 
 def _check_same_config(saved: dict, now: dict, where: Path) -> None:
     """A resumed run keeps its configuration (only the seed moves on; the thread count is the
-    machine's, not the run's: a run may resume with more or fewer ``--threads``)."""
-    saved, now = (dict(d, sim={k: v for k, v in d.get("sim", {}).items() if k != "nthread"}) for d in (saved, now))
-    # a nested setting added after the run was saved counts as unchanged while it is at its default
-    defaults = EnvConfig.for_task(now.get("task", "smoothturn")).to_dict()
-    for k, v in now.items():
-        if isinstance(v, dict) and isinstance(saved.get(k), dict) and isinstance(defaults.get(k), dict):
-            added = {kk: vv for kk, vv in v.items() if kk not in saved[k] and defaults[k].get(kk) == vv}
-            saved[k] = {**added, **saved[k]}
-    keys = sorted(k for k in set(saved) | set(now) if k != "seed" and saved.get(k) != now.get(k))
+    machine's, not the run's: a run may resume with more or fewer ``--threads``). Both sides are
+    read as :meth:`EnvConfig.from_dict` reads them, so a setting the saved run does not name counts
+    as its default and a reward function compares by what it names, not by its spelling."""
+    def canonical(d: dict) -> dict:
+        cfg = EnvConfig.from_dict(d, base=EnvConfig.for_task(d.get("task", "smoothturn")))
+        cfg = replace(cfg, seed=0, sim=replace(cfg.sim, nthread=0))
+        return json.loads(json.dumps(cfg.to_dict(), default=str))
+
+    try:
+        a = canonical(saved)
+    except ValueError as exc:
+        raise ValueError(f"--resume: {where} holds a configuration this version cannot read ({exc}); "
+                         "start a new --out") from None
+    b = canonical(now)
+    keys = sorted(k for k in set(a) | set(b) if a.get(k) != b.get(k))
     if keys:
         raise ValueError(f"--resume: the configuration differs from {where}'s in {keys}; resume with the run's "
                          f"own settings (its config.json) or start a new --out")
