@@ -50,8 +50,8 @@ Turning while moving (``turn_speed_product`` C)
     Each segment is sampled (33 points); where ``planar speed · |yaw rate|`` exceeds C it is
     stretched in time (ruckig ``minimum_duration``, up to four times), which slows both. With
     ``v_turn`` above the reference keeps ``|v| |ω| ≤ C`` within 2–3 %. Limit: it also slows long
-    segments with large heading changes (150zigzag, the MPC limits of issue #11: 8.84 s planned at C = 1.5
-    against 7.02 s without), because the synchronized yaw turns over the whole segment rather
+    segments with large heading changes (150zigzag at the MPC's limits: 8.71 s planned at C = 1.5
+    against 5.28 s without), because the synchronized yaw turns over the whole segment rather
     than at low speed near the corner.
 
 Missed goals, holding, yaw unwrapping (:class:`LookaheadPlanner`)
@@ -66,13 +66,14 @@ Missed goals, holding, yaw unwrapping (:class:`LookaheadPlanner`)
 from __future__ import annotations
 
 import math
-from collections.abc import Callable
-from dataclasses import dataclass, field, replace
+from dataclasses import replace
 
 import numpy as np
-from ruckig import InputParameter, Result, Ruckig, RuckigError, Trajectory
 
 from smoothturn.geometry import wrap_to_pi
+
+from .config import PlannerConfig, PlannerError, PlannerLimits, Reference, check_goals, check_state
+from .segments import ChainTrajectory, Segment, plan_segment, unit_or
 
 __all__ = [
     "PlannerError",
@@ -88,236 +89,6 @@ __all__ = [
 ]
 
 
-class PlannerError(RuntimeError):
-    """Ruckig could not compute a segment; ``inputs`` holds the offending ruckig inputs."""
-
-    def __init__(self, message: str, inputs: dict):
-        super().__init__(f"{message}; ruckig inputs: {inputs}")
-        self.inputs = inputs
-
-
-@dataclass(frozen=True)
-class PlannerLimits:
-    """Reference limits. Planar limits bound the norm of the (x, y) derivative (SI units)."""
-
-    v_max: float = 2.5  # planar speed, m/s
-    a_max: float = 3.0  # planar acceleration, m/s^2
-    j_max: float = 15.0  # planar jerk, m/s^3
-    yaw_rate_max: float = 3.0  # rad/s
-    yaw_acc_max: float = 12.0  # rad/s^2
-    yaw_jerk_max: float = 60.0  # rad/s^3
-
-    def __post_init__(self):
-        for name in ("v_max", "a_max", "j_max", "yaw_rate_max", "yaw_acc_max", "yaw_jerk_max"):
-            value = getattr(self, name)
-            if not (math.isfinite(value) and value > 0.0):
-                raise ValueError(f"PlannerLimits.{name} must be finite and > 0, got {value!r}")
-
-
-CornerRule = Callable[[float, PlannerLimits], float]
-
-
-@dataclass(frozen=True)
-class PlannerConfig:
-    """Planner configuration.
-
-    lookahead: pass goals with the lookahead velocity (False: stop-and-go, rest at every goal).
-    corner_speed_rule: "cos_half" (``v_max cos(turn/2)^corner_exponent``) or a callable
-        ``(turn_rad >= 0, limits) -> speed m/s``.
-    brake_margin: fraction η of ``a_max`` assumed for speeding up / shedding speed along a
-        segment in the lookahead rule (η < 1 leaves room for the jerk-limited ramps).
-    cross_angle_min: smallest split angle α (rad) between along- and cross-track speed limits.
-    acc_split_angles: candidate split angles (rad) for the acceleration and jerk limits; each
-        segment keeps the one giving the shortest segment.
-    replan_error / replan_yaw_error: tracking-error bounds (m, rad) that trigger a replan.
-    dt, horizon_steps: default step (s) and length of :meth:`LookaheadPlanner.sample_horizon`.
-    """
-
-    limits: PlannerLimits = field(default_factory=PlannerLimits)
-    lookahead: bool = True
-    corner_speed_rule: str | CornerRule = "cos_half"
-    corner_exponent: float = 1.0
-    #: the "cos_half" rule's speed scale is min(v_max, corner_speed_max) [m/s]: straights may be
-    #: faster than what a corner is entered with
-    corner_speed_max: float = math.inf
-    brake_margin: float = 0.5
-    cross_angle_min: float = math.radians(10.0)
-    acc_split_angles: tuple[float, ...] = tuple(math.radians(d) for d in (15.0, 30.0, 45.0, 60.0))
-    replan_error: float = 0.3
-    replan_yaw_error: float = 0.5
-    dt: float = 0.02
-    horizon_steps: int = 10
-    #: "independent": yaw is its own time-optimal jerk-limited move per segment (the heading turns
-    #: as fast as the yaw limits allow after a goal, then holds the next goal's yaw; the goal is
-    #: passed when both position and yaw have arrived). "synchronized": yaw time-synchronized
-    #: with the position (the heading turns over the whole segment, the earlier behaviour).
-    yaw_timing: str = "synchronized"
-    #: pass speeds searched at each goal, as fractions of the rule's speed (module docstring);
-    #: () keeps the rule's speed
-    pass_speed_fractions: tuple[float, ...] = (1.0, 0.8, 0.6)
-    #: pass directions searched at each goal, offsets (rad) from the bisector toward the next segment
-    pass_direction_offsets: tuple[float, ...] = (0.0, math.radians(15.0), -math.radians(15.0))
-    #: goal missed: this long after a goal's planned pass time with the goal not reached, the
-    #: planner replans to that goal alone, reached at rest (the stop switch can then fire) [s]
-    miss_grace: float = 0.35
-    #: bound on planar speed × |yaw rate| [m·rad/s²] along every segment (inf: none): a segment
-    #: whose reference turns the heading fast while moving fast is stretched in time
-    turn_speed_product: float = math.inf
-    #: the last goal is passed moving along its heading, with rest this far beyond it [m] (0: at
-    #: rest at the last goal). A task ends when the last goal is reached; a robot that misses it
-    #: comes back and stops there (``miss_grace``).
-    run_out: float = 0.0
-
-    def __post_init__(self):
-        if not (callable(self.corner_speed_rule) or self.corner_speed_rule == "cos_half"):
-            raise ValueError(
-                f"corner_speed_rule must be 'cos_half' or a callable, got {self.corner_speed_rule!r}"
-            )
-        for name in ("corner_exponent", "replan_error", "replan_yaw_error", "dt"):
-            value = getattr(self, name)
-            if not (math.isfinite(value) and value > 0.0):
-                raise ValueError(f"PlannerConfig.{name} must be finite and > 0, got {value!r}")
-        if not 0.0 < self.brake_margin <= 1.0:
-            raise ValueError(f"PlannerConfig.brake_margin must be in (0, 1], got {self.brake_margin}")
-        if not 0.0 < self.cross_angle_min < math.pi / 4:
-            raise ValueError("PlannerConfig.cross_angle_min must be in (0, π/4) rad")
-        if not self.acc_split_angles or not all(0.0 < b < math.pi / 2 for b in self.acc_split_angles):
-            raise ValueError("PlannerConfig.acc_split_angles must be non-empty, each in (0, π/2) rad")
-        if int(self.horizon_steps) < 1:
-            raise ValueError("PlannerConfig.horizon_steps must be >= 1")
-        if self.yaw_timing not in ("independent", "synchronized"):
-            raise ValueError(f"PlannerConfig.yaw_timing must be 'independent' or 'synchronized', got {self.yaw_timing!r}")
-        if not all(0.0 < f <= 1.0 for f in self.pass_speed_fractions):
-            raise ValueError("PlannerConfig.pass_speed_fractions must each be in (0, 1]")
-        if not (math.isfinite(self.miss_grace) and self.miss_grace >= 0.0):
-            raise ValueError("PlannerConfig.miss_grace must be finite and >= 0")
-
-    def corner_speed(self, turn: float) -> float:
-        """Speed (m/s) allowed through a goal where the path turns by ``|turn|`` rad."""
-        turn = abs(float(turn))
-        if callable(self.corner_speed_rule):
-            v = float(self.corner_speed_rule(turn, self.limits))
-        else:
-            v = min(self.limits.v_max, self.corner_speed_max) * max(0.0, math.cos(turn / 2.0)) ** self.corner_exponent
-        return min(max(v, 0.0), self.limits.v_max)
-
-
-@dataclass(frozen=True)
-class Reference:
-    """Reference base state in the world frame, components (x m, y m, yaw rad).
-
-    pos, vel, acc: shape (3,) for one time or (T, 3) for T times; yaw is unwrapped.
-    """
-
-    pos: np.ndarray
-    vel: np.ndarray
-    acc: np.ndarray
-
-    def as_array(self) -> np.ndarray:
-        """(..., 9) array [x, y, yaw, vx, vy, yaw_rate, ax, ay, yaw_acc]."""
-        return np.concatenate([self.pos, self.vel, self.acc], axis=-1)
-
-
-@dataclass(frozen=True)
-class _Segment:
-    traj: Trajectory  # 3 DoF (u, w, yaw), or 2 DoF (u, w) when yaw_traj is given
-    rot: np.ndarray  # (2, 2) columns: along-track u, cross-track w (world frame)
-    t0: float  # start time relative to the chain start, s
-    duration: float
-    yaw_traj: Trajectory | None = None  # 1-DoF yaw move, its own (shorter or equal) duration
-
-
-class ChainTrajectory:
-    """A chain of ruckig segments, one per goal, sampled across segment boundaries.
-
-    Times are absolute (same clock as ``t_start``). Before ``t_start`` the start state is held,
-    after the end the final state (at rest at the last goal).
-    """
-
-    def __init__(self, segments: list[_Segment], t_start: float, pass_velocities_w: np.ndarray):
-        self._segments = segments
-        self.t_start = float(t_start)
-        #: (N, 2) planar velocity (m/s, world) at which each goal of the chain is passed.
-        self.pass_velocities_w = pass_velocities_w
-        self._rots = np.stack([s.rot for s in segments])  # (N, 2, 2)
-        #: (N,) absolute time at which each goal is passed, s.
-        self.segment_end_times = np.array(
-            [self.t_start + s.t0 + s.duration for s in segments], dtype=float
-        )
-
-    @property
-    def duration(self) -> float:
-        """Total duration, s."""
-        return float(self.segment_end_times[-1] - self.t_start)
-
-    @property
-    def t_end(self) -> float:
-        return float(self.segment_end_times[-1])
-
-    @property
-    def num_segments(self) -> int:
-        return len(self._segments)
-
-    def at_time(self, t: float) -> Reference:
-        """Reference at absolute time ``t`` (s): arrays of shape (3,)."""
-        ref = self.sample([t])
-        return Reference(ref.pos[0], ref.vel[0], ref.acc[0])
-
-    def sample(self, times) -> Reference:
-        """Reference at absolute times ``times`` (T,) s: arrays of shape (T, 3).
-
-        One ruckig call per time; the frame rotations are done for all times at once (the MPC
-        samples 21 times per solve and env).
-        """
-        times = np.asarray(times, dtype=float).reshape(-1)
-        tau = times - self.t_start
-        idx = np.minimum(np.searchsorted(self.segment_end_times - self.t_start, tau, side="left"),
-                         len(self._segments) - 1)
-        raw = np.empty((times.size, 3, 3))  # (time, pos/vel/acc, dof) in segment frames
-        after = np.zeros(times.size, dtype=bool)
-        segs = self._segments
-        for n, (i, tt) in enumerate(zip(idx.tolist(), tau.tolist())):
-            seg = segs[i]
-            ts = min(max(tt - seg.t0, 0.0), seg.duration)
-            if seg.yaw_traj is None:
-                raw[n] = seg.traj.at_time(ts)
-            else:
-                raw[n, :, :2] = seg.traj.at_time(ts)
-                ty = seg.yaw_traj.duration
-                raw[n, :, 2] = [v[0] for v in seg.yaw_traj.at_time(min(ts, ty))]
-                if ts >= ty:  # the heading has arrived: it holds (rate and acceleration 0)
-                    raw[n, 1:, 2] = 0.0
-            after[n] = tt > seg.t0 + seg.duration  # after the end: hold the final pose at rest
-        rot = self._rots[idx]  # (T, 2, 2)
-        out = raw.copy()
-        out[:, :, :2] = (rot[:, None] @ raw[:, :, :2, None])[..., 0]
-        out[after, 1:] = 0.0
-        return Reference(out[:, 0], out[:, 1], out[:, 2])
-
-
-def _check_state(state_w) -> np.ndarray:
-    state = np.asarray(state_w, dtype=float)
-    if state.shape != (6,):
-        raise ValueError(f"state_w must have shape (6,) = (x, y, yaw, vx, vy, yaw_rate), got {state.shape}")
-    if not np.all(np.isfinite(state)):
-        raise ValueError(f"state_w must be finite, got {state}")
-    return state
-
-
-def _check_goals(goals_w) -> np.ndarray:
-    goals = np.asarray(goals_w, dtype=float)
-    if goals.ndim != 2 or goals.shape[1] != 3 or goals.shape[0] < 1:
-        raise ValueError(f"goals_w must have shape (N >= 1, 3) = (x, y, yaw), got {goals.shape}")
-    if not np.all(np.isfinite(goals)):
-        raise ValueError("goals_w must be finite")
-    return goals
-
-
-def _unit(d: np.ndarray, fallback: np.ndarray) -> np.ndarray:
-    n = float(np.linalg.norm(d))
-    return d / n if n > 1e-9 else fallback
-
-
 def unwrap_goal_yaws(start_yaw: float, goals_w, start_xy=None) -> np.ndarray:
     """Continuous target yaws (N,) rad for ``goals_w`` (N, 3): each goal's yaw the short way from the
     previous target (the first from ``start_yaw``).
@@ -327,7 +98,7 @@ def unwrap_goal_yaws(start_yaw: float, goals_w, start_xy=None) -> np.ndarray:
     with noise in the measured yaw. The planner unwraps once per goal sequence and replans keep
     these targets, so a replan never reverses a turn under way.
     """
-    goals = _check_goals(goals_w)
+    goals = check_goals(goals_w)
     prev_xy = np.zeros(2) if start_xy is None else np.asarray(start_xy, dtype=float)[:2]
     out = np.empty(goals.shape[0])
     prev = float(start_yaw)
@@ -351,7 +122,7 @@ def pass_through_velocities(start_xy, start_vel_xy, goals_w, config: PlannerConf
     Implements the lookahead rule of the module docstring (all zeros when ``lookahead`` is off);
     :func:`plan_through_goals` searches below these speeds for the fastest chain.
     """
-    goals = _check_goals(goals_w)
+    goals = check_goals(goals_w)
     lim = config.limits
     n = goals.shape[0]
     out = np.zeros((n, 2))
@@ -360,7 +131,7 @@ def pass_through_velocities(start_xy, start_vel_xy, goals_w, config: PlannerConf
     pts = np.vstack([np.asarray(start_xy, dtype=float).reshape(1, 2), goals[:, :2]])
     deltas = np.diff(pts, axis=0)  # (N, 2): segment i ends at goal i
     lengths = np.linalg.norm(deltas, axis=1)
-    dirs = [_unit(deltas[i], np.array([math.cos(goals[i, 2]), math.sin(goals[i, 2])])) for i in range(n)]
+    dirs = [unit_or(deltas[i], np.array([math.cos(goals[i, 2]), math.sin(goals[i, 2])])) for i in range(n)]
     a_eff = config.brake_margin * lim.a_max
     v_top = lim.v_max * math.cos(config.cross_angle_min)  # along-track box limit, see above
     speed = np.zeros(n)
@@ -377,120 +148,11 @@ def pass_through_velocities(start_xy, start_vel_xy, goals_w, config: PlannerConf
     for i in range(n - 1):  # forward: reachable from the start speed
         speed[i] = min(speed[i], math.sqrt(v_prev**2 + 2.0 * a_eff * lengths[i]))
         v_prev = speed[i]
-        out[i] = speed[i] * _unit(dirs[i] + dirs[i + 1], dirs[i])
+        out[i] = speed[i] * unit_or(dirs[i] + dirs[i + 1], dirs[i])
     return out
 
 
-def _solve(inp: InputParameter, ndof: int = 3) -> Trajectory:
-    traj = Trajectory(ndof)
-    inputs = {
-        name: list(getattr(inp, name))
-        for name in (
-            "current_position", "current_velocity", "current_acceleration",
-            "target_position", "target_velocity", "target_acceleration",
-            "max_velocity", "max_acceleration", "max_jerk",
-        )
-    }
-    try:
-        result = Ruckig(ndof).calculate(inp, traj)
-    except RuckigError as exc:
-        raise PlannerError(f"ruckig rejected the segment: {str(exc).strip()}", inputs) from exc
-    except ValueError as exc:  # ruckig's bindings raise this for an error code its Result enum lacks (-101)
-        raise PlannerError(f"ruckig failed with an unknown result ({exc})", inputs) from exc
-    if result not in (Result.Working, Result.Finished):
-        raise PlannerError(f"ruckig failed with {result}", inputs)
-    return traj
-
-
-def _yaw_move(yaw0: float, rate0: float, acc0: float, target: float, lim: PlannerLimits) -> Trajectory:
-    """Time-optimal jerk-limited 1-DoF yaw move from (yaw0, rate0, acc0) to ``target`` at rest."""
-    inp = InputParameter(1)
-    inp.current_position, inp.current_velocity = [yaw0], [float(np.clip(rate0, -lim.yaw_rate_max, lim.yaw_rate_max))]
-    inp.current_acceleration = [float(np.clip(acc0, -lim.yaw_acc_max, lim.yaw_acc_max))]
-    inp.target_position, inp.target_velocity, inp.target_acceleration = [target], [0.0], [0.0]
-    inp.max_velocity, inp.max_acceleration, inp.max_jerk = [lim.yaw_rate_max], [lim.yaw_acc_max], [lim.yaw_jerk_max]
-    return _solve(inp, 1)
-
-
-def _yaw_move_min(yaw0, rate0, acc0, target, lim: PlannerLimits, duration: float) -> Trajectory:
-    """:func:`_yaw_move` stretched to at least ``duration`` s."""
-    inp = InputParameter(1)
-    inp.current_position, inp.current_velocity = [yaw0], [float(np.clip(rate0, -lim.yaw_rate_max, lim.yaw_rate_max))]
-    inp.current_acceleration = [float(np.clip(acc0, -lim.yaw_acc_max, lim.yaw_acc_max))]
-    inp.target_position, inp.target_velocity, inp.target_acceleration = [target], [0.0], [0.0]
-    inp.max_velocity, inp.max_acceleration, inp.max_jerk = [lim.yaw_rate_max], [lim.yaw_acc_max], [lim.yaw_jerk_max]
-    inp.minimum_duration = float(duration)
-    return _solve(inp, 1)
-
-
-def _segment(pos, vel, acc, goal_xy, yaw_target, v1_w, config: PlannerConfig, splits=None,
-             min_duration: float | None = None):
-    """One segment from (pos (3,), vel (3,), acc (3,)) to ``goal_xy`` passed at ``v1_w`` (2,) with
-    heading ``yaw_target``. Returns ``(traj, yaw_traj or None, rot, duration, v1_w used)``."""
-    lim = config.limits
-    independent = config.yaw_timing == "independent"
-    heading = np.array([math.cos(yaw_target), math.sin(yaw_target)])
-    u = _unit(goal_xy - pos[:2], _unit(vel[:2], heading))
-    rot = np.column_stack([u, [-u[1], u[0]]])  # world <- segment frame
-    v0_uv = rot.T @ vel[:2]
-    v1_uv = rot.T @ np.asarray(v1_w, dtype=float)
-    a0_uv = rot.T @ acc[:2]
-    cross = max(abs(v0_uv[1]), abs(v1_uv[1])) / lim.v_max
-    alpha = max(config.cross_angle_min, math.asin(min(cross, 1.0)))
-    share = np.array([math.cos(alpha), math.sin(alpha)])
-    v_box = np.array([*(lim.v_max * share), lim.yaw_rate_max])
-    # The target fits its box by construction except when the start velocity needs a wider
-    # cross-track share than the target; then scale it down, keeping its direction.
-    scale = min([1.0, *(v_box[j] / abs(v1_uv[j]) for j in range(2) if abs(v1_uv[j]) > 1e-12)])
-    v1_uv = v1_uv * scale
-    nd = 2 if independent else 3
-    inp = InputParameter(nd)
-    inp.current_position = [*(rot.T @ pos[:2]), pos[2]][:nd]
-    inp.current_velocity = [*v0_uv, vel[2]][:nd]
-    inp.target_position = [*(rot.T @ goal_xy), yaw_target][:nd]
-    inp.target_velocity = [*v1_uv, 0.0][:nd]
-    inp.target_acceleration = [0.0] * nd
-    inp.max_velocity = list(v_box)[:nd]
-
-    def solve(duration_floor: float) -> Trajectory:
-        if duration_floor > 0.0:
-            inp.minimum_duration = duration_floor
-        best = None
-        for beta in (config.acc_split_angles if splits is None else splits):  # shortest split wins
-            share_a = np.array([math.cos(beta), math.sin(beta)])
-            a_box = np.array([*(lim.a_max * share_a), lim.yaw_acc_max])
-            inp.current_acceleration = list(np.clip([*a0_uv, acc[2]], -a_box, a_box))[:nd]
-            inp.max_acceleration = list(a_box)[:nd]
-            inp.max_jerk = [*(lim.j_max * share_a), lim.yaw_jerk_max][:nd]
-            candidate = _solve(inp, nd)
-            if best is None or candidate.duration < best.duration:
-                best = candidate
-        return best
-
-    yaw_traj = _yaw_move(pos[2], vel[2], acc[2], yaw_target, lim) if independent else None
-    traj = solve(max(yaw_traj.duration if yaw_traj is not None else 0.0, min_duration or 0.0))
-    # turning while moving: slow the segment until |planar speed| · |yaw rate| <= turn_speed_product
-    c_max = config.turn_speed_product
-    for _ in range(4 if math.isfinite(c_max) else 0):
-        T = float(traj.duration)
-        ts = np.linspace(0.0, T, 33)
-        prod = 0.0
-        for tt in ts:
-            v = traj.at_time(float(tt))[1]
-            w = v[2] if yaw_traj is None else yaw_traj.at_time(float(min(tt, yaw_traj.duration)))[1][0]
-            prod = max(prod, math.hypot(v[0], v[1]) * abs(w))
-        if prod <= c_max * 1.02:
-            break
-        ratio = prod / c_max
-        if yaw_traj is None:  # both rates scale ~1/T when ruckig stretches the segment
-            traj = solve(T * math.sqrt(ratio) * 1.02)
-        else:  # slow the heading move (rate ~1/T); the position waits for it
-            yaw_traj = _yaw_move_min(pos[2], vel[2], acc[2], yaw_target, lim, yaw_traj.duration * ratio * 1.02)
-            traj = solve(max(yaw_traj.duration, T))
-    return traj, yaw_traj, rot, float(traj.duration), rot @ v1_uv
-
-
-def _search_directions(v_rule: np.ndarray, d_next: np.ndarray, config: PlannerConfig) -> list[np.ndarray]:
+def search_directions(v_rule: np.ndarray, d_next: np.ndarray, config: PlannerConfig) -> list[np.ndarray]:
     """Candidate pass velocities: the rule's, scaled by ``pass_speed_fractions`` and turned by
     ``pass_direction_offsets`` (positive toward the next segment's direction ``d_next``)."""
     speed = float(np.linalg.norm(v_rule))
@@ -531,8 +193,8 @@ def plan_through_goals(
     velocity is a candidate, so the search never plans a slower chain than the rule.
     """
     config = PlannerConfig() if config is None else config
-    state = _check_state(start_state_w)
-    goals = _check_goals(goals_w)
+    state = check_state(start_state_w)
+    goals = check_goals(goals_w)
     acc = np.zeros(3) if start_acc_w is None else np.asarray(start_acc_w, dtype=float).reshape(3)
     if not np.all(np.isfinite(acc)) or not math.isfinite(t_start):
         raise ValueError("start_acc_w and t_start must be finite")
@@ -546,8 +208,8 @@ def plan_through_goals(
         pos, vel, a0 = state[:3].copy(), state[3:].copy(), acc.copy()
         segs, used, t0 = [], [], 0.0
         for i, goal in enumerate(goals):
-            traj, yaw_traj, rot, dur, v_used = _segment(pos, vel, a0, goal[:2], yaws[i], targets[i], config, splits)
-            segs.append(_Segment(traj, rot, t0, dur, yaw_traj))
+            traj, yaw_traj, rot, dur, v_used = plan_segment(pos, vel, a0, goal[:2], yaws[i], targets[i], config, splits)
+            segs.append(Segment(traj, rot, t0, dur, yaw_traj))
             used.append(v_used)
             t0 += dur
             pos = np.array([goal[0], goal[1], yaws[i]])
@@ -560,9 +222,9 @@ def plan_through_goals(
         for i in range(min(n - 1, _SEARCH_GOALS)):
             if np.linalg.norm(v_pass[i]) < 1e-6:
                 continue
-            d_next = _unit(goals[i + 1, :2] - goals[i, :2], v_pass[i])
+            d_next = unit_or(goals[i + 1, :2] - goals[i, :2], v_pass[i])
             best = None
-            for cand in _search_directions(v_pass[i], d_next, config):
+            for cand in search_directions(v_pass[i], d_next, config):
                 trial = targets[:i] + [cand] + targets[i + 1:]
                 try:
                     total = build(trial)[2]
@@ -575,7 +237,6 @@ def plan_through_goals(
     segments, v_used, _ = build(targets)
     v_pass = v_used
     return ChainTrajectory(segments, t_start, v_pass)
-
 
 
 class LookaheadPlanner:
@@ -629,8 +290,8 @@ class LookaheadPlanner:
 
     def reset(self, goals_w, state_w, t: float = 0.0) -> None:
         """Plan from ``state_w`` (6,) through all ``goals_w`` (N, 3) starting at time ``t`` s."""
-        self.goals_w = _check_goals(goals_w).copy()
-        state = _check_state(state_w)
+        self.goals_w = check_goals(goals_w).copy()
+        state = check_state(state_w)
         self.goal_yaws = unwrap_goal_yaws(state[2], self.goals_w, state[:2])
         self.goal_index = 0
         self.replan_count = 0
@@ -648,7 +309,7 @@ class LookaheadPlanner:
         """(planar position error m, |yaw error| rad) of ``state_w`` (6,) against the reference at ``t``
         (``ref_now``: that reference when the caller has already sampled it)."""
         ref = self._require_plan().at_time(t) if ref_now is None else ref_now
-        state = _check_state(state_w)
+        state = check_state(state_w)
         dx, dy = state[0] - ref.pos[0], state[1] - ref.pos[1]
         return (math.hypot(dx, dy), abs(float(wrap_to_pi(state[2] - ref.pos[2]))))
 
@@ -657,7 +318,7 @@ class LookaheadPlanner:
         past the bounds; returns whether it replanned. ``ref_now``: the current plan's reference at
         ``t`` if the caller has it (saves sampling it again)."""
         traj = self._require_plan()
-        state = _check_state(state_w)
+        state = check_state(state_w)
         if not math.isfinite(t):
             raise ValueError(f"t must be finite, got {t}")
         n = self.goals_w.shape[0]

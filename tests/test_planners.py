@@ -10,6 +10,7 @@ import math
 import numpy as np
 import pytest
 
+from smoothturn.controllers.mpc import mpc_planner_config
 from smoothturn.planners import (
     LookaheadPlanner,
     PlannerConfig,
@@ -18,23 +19,16 @@ from smoothturn.planners import (
     StopAndGoPlanner,
     plan_through_goals,
 )
+from smoothturn.tracks import PAPER_TRACKS, paper_track
 
 DT = 1e-3
 TOL = 1e-3
 START = np.zeros(6)
 
 
-def track(turns_deg, step=3.0):
-    """Paper track geometry: goal i at p_{i-1} + step (cos θ_i, sin θ_i), θ_i = θ_{i-1} + turn_i."""
-    theta, p, goals = 0.0, np.zeros(2), []
-    for turn in turns_deg:
-        theta += math.radians(turn)
-        p = p + step * np.array([math.cos(theta), math.sin(theta)])
-        goals.append([p[0], p[1], theta])
-    return np.array(goals)
-
-
-TRACKS = {"90ccw": track((0, 90, 90)), "150zigzag": track((0, -150, 150)), "straight": track((0, 0, 0))}
+#: the paper's tracks as the task ships them, and a straight one
+TRACKS = {"90ccw": paper_track("90ccw").goals_w, "150zigzag": paper_track("150zigzag").goals_w,
+          "straight": np.array([[3.0, 0.0, 0.0], [6.0, 0.0, 0.0], [9.0, 0.0, 0.0]])}
 
 
 def dense(traj):
@@ -46,8 +40,41 @@ def wrap(a):
     return (np.asarray(a) + np.pi) % (2 * np.pi) - np.pi
 
 
-def test_90ccw_geometry():
-    np.testing.assert_allclose(TRACKS["90ccw"], [[3, 0, 0], [3, 3, math.pi / 2], [0, 3, math.pi]], atol=1e-12)
+@pytest.mark.parametrize("name", PAPER_TRACKS)
+def test_mpc_planner_on_the_paper_tracks_keeps_its_limits_and_passes_every_goal(name):
+    """The shipped MPC planner on each paper track: dense samples within every limit, each goal passed
+    at its pass time with its heading, the last passed moving and at rest ``run_out`` beyond it, and the
+    sampled position, velocity and acceleration consistent (each the integral of the next)."""
+    cfg = mpc_planner_config()
+    lim = cfg.limits
+    goals = paper_track(name).goals_w
+    planner = LookaheadPlanner(cfg)
+    planner.reset(goals, START)
+    traj = planner.trajectory
+    times, ref = dense(traj)
+    bound = 1.0 + TOL
+    jerk = np.diff(ref.acc, axis=0) / DT
+    assert np.linalg.norm(ref.vel[:, :2], axis=1).max() <= lim.v_max * bound
+    assert np.linalg.norm(ref.acc[:, :2], axis=1).max() <= lim.a_max * bound
+    assert np.linalg.norm(jerk[:, :2], axis=1).max() <= lim.j_max * bound
+    assert np.abs(ref.vel[:, 2]).max() <= lim.yaw_rate_max * bound
+    assert np.abs(ref.acc[:, 2]).max() <= lim.yaw_acc_max * bound
+    assert np.abs(jerk[:, 2]).max() <= lim.yaw_jerk_max * bound
+    assert traj.num_segments == len(goals) + 1  # the run-out point
+    for goal, t in zip(goals, traj.segment_end_times, strict=False):
+        at = traj.at_time(t)
+        assert np.linalg.norm(at.pos[:2] - goal[:2]) < 1e-6 and abs(wrap(at.pos[2] - goal[2])) < 1e-6
+    assert np.linalg.norm(traj.at_time(traj.segment_end_times[len(goals) - 1]).vel[:2]) > 1.0
+    end = traj.at_time(traj.t_end)
+    last = goals[-1]
+    np.testing.assert_allclose(end.pos[:2], last[:2] + cfg.run_out * np.array([np.cos(last[2]), np.sin(last[2])]),
+                               atol=1e-6)
+    assert np.abs(end.vel).max() < 1e-6
+    # trapezoidal integrals over the 1-ms samples
+    for lower, upper in ((ref.pos, ref.vel), (ref.vel, ref.acc)):
+        steps = 0.5 * (upper[1:] + upper[:-1]) * np.diff(times)[:, None]
+        integral = lower[0] + np.concatenate([np.zeros((1, 3)), np.cumsum(steps, 0)])
+        assert np.abs(integral - lower).max() < 1e-3
 
 
 @pytest.mark.parametrize("lookahead", [True, False])
@@ -88,7 +115,7 @@ def test_goals_passed_at_segment_end_times(name, lookahead):
     traj = plan_through_goals(START, goals, PlannerConfig(lookahead=lookahead))
     assert traj.segment_end_times.shape == (3,)
     assert np.all(np.diff(traj.segment_end_times) > 0)
-    for goal, t in zip(goals, traj.segment_end_times):
+    for goal, t in zip(goals, traj.segment_end_times, strict=True):
         ref = traj.at_time(t)
         assert np.linalg.norm(ref.pos[:2] - goal[:2]) < 0.01
         assert abs(wrap(ref.pos[2] - goal[2])) < 1e-3
@@ -255,8 +282,8 @@ def test_custom_corner_rule():
     assert speeds[0] == pytest.approx(0.5, rel=1e-6)
 
 
-# ---------------------------------------------------------------- issue #11: missed goals, holds,
-# unwrapping, the pass-velocity search, the speed × yaw-rate bound
+# ---------------------------------------------------------------- missed goals, holds, unwrapping,
+# the pass-velocity search, the speed × yaw-rate bound
 
 def test_missed_goal_is_replanned_to_a_stop_and_held():
     goals = TRACKS["90ccw"]
@@ -321,7 +348,7 @@ def test_pass_search_is_never_slower_than_the_rule(name):
     assert searched.duration <= rule.duration + 1e-9
     _, ref = dense(searched)  # and it keeps the limits
     assert np.linalg.norm(ref.vel[:, :2], axis=1).max() <= PlannerLimits().v_max * (1 + TOL)
-    for t, g in zip(searched.segment_end_times, TRACKS[name]):
+    for t, g in zip(searched.segment_end_times, TRACKS[name], strict=True):
         assert np.linalg.norm(searched.at_time(t).pos[:2] - g[:2]) < 1e-6
 
 
@@ -345,7 +372,7 @@ def test_speed_times_yaw_rate_bound_on_random_tracks():
                 assert prod.max() <= c * 1.03
             else:
                 exceeded += prod.max() > c * 1.03
-            for t, g in zip(traj.segment_end_times, goals):  # goals still passed, with their yaw
+            for t, g in zip(traj.segment_end_times, goals, strict=True):  # goals still passed, with their yaw
                 ref_t = traj.at_time(t)
                 assert np.linalg.norm(ref_t.pos[:2] - g[:2]) < 1e-6
                 assert abs(wrap(ref_t.pos[2] - g[2])) < 1e-6
@@ -372,14 +399,14 @@ def test_unknown_ruckig_result_is_a_planner_error(monkeypatch):
     """ruckig's bindings raise ValueError for an error code missing from its Result enum (-101, seen
     on the pass-velocity search's candidates): a PlannerError, which the search skips and the MPC
     counts, not an exception that escapes the planner."""
-    import smoothturn.planners.ruckig_planner as rp
+    import smoothturn.planners.segments as segments
 
     limits = PlannerLimits(v_max=3.0, a_max=5.0, j_max=30.0, yaw_rate_max=4.0, yaw_acc_max=16.0, yaw_jerk_max=96.0)
-    goals = track((0, -60, -60))
+    goals = paper_track("60cw").goals_w
     last = goals[-1]
     goals = np.vstack([goals, [last[0] + math.cos(last[2]), last[1] + math.sin(last[2]), last[2]]])
     traj = plan_through_goals(START, goals, PlannerConfig(limits=limits, corner_exponent=0.5, dt=0.025))
-    assert np.isfinite(traj.duration) and traj.duration > 0  # raised ValueError: -101 before
+    assert np.isfinite(traj.duration) and traj.duration > 0
 
     class Broken:
         def __init__(self, ndof):
@@ -387,7 +414,7 @@ def test_unknown_ruckig_result_is_a_planner_error(monkeypatch):
 
         def calculate(self, inp, traj):
             raise ValueError("-101 is not a valid Result")
-    monkeypatch.setattr(rp, "Ruckig", Broken)
+    monkeypatch.setattr(segments, "Ruckig", Broken)
     with pytest.raises(PlannerError, match="unknown result"):
         plan_through_goals(START, TRACKS["90ccw"])
 

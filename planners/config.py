@@ -1,0 +1,159 @@
+"""Planner settings, the reference type and input checks (see :mod:`.ruckig_planner`)."""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+import numpy as np
+
+
+class PlannerError(RuntimeError):
+    """Ruckig could not compute a segment; ``inputs`` holds the offending ruckig inputs."""
+
+    def __init__(self, message: str, inputs: dict):
+        super().__init__(f"{message}; ruckig inputs: {inputs}")
+        self.inputs = inputs
+
+
+@dataclass(frozen=True)
+class PlannerLimits:
+    """Reference limits. Planar limits bound the norm of the (x, y) derivative (SI units)."""
+
+    v_max: float = 2.5  # planar speed, m/s
+    a_max: float = 3.0  # planar acceleration, m/s^2
+    j_max: float = 15.0  # planar jerk, m/s^3
+    yaw_rate_max: float = 3.0  # rad/s
+    yaw_acc_max: float = 12.0  # rad/s^2
+    yaw_jerk_max: float = 60.0  # rad/s^3
+
+    def __post_init__(self):
+        for name in ("v_max", "a_max", "j_max", "yaw_rate_max", "yaw_acc_max", "yaw_jerk_max"):
+            value = getattr(self, name)
+            if not (math.isfinite(value) and value > 0.0):
+                raise ValueError(f"PlannerLimits.{name} must be finite and > 0, got {value!r}")
+
+
+CornerRule = Callable[[float, PlannerLimits], float]
+
+
+@dataclass(frozen=True)
+class PlannerConfig:
+    """Planner configuration.
+
+    lookahead: pass goals with the lookahead velocity (False: stop-and-go, rest at every goal).
+    corner_speed_rule: "cos_half" (``v_max cos(turn/2)^corner_exponent``) or a callable
+        ``(turn_rad >= 0, limits) -> speed m/s``.
+    brake_margin: fraction η of ``a_max`` assumed for speeding up / shedding speed along a
+        segment in the lookahead rule (η < 1 leaves room for the jerk-limited ramps).
+    cross_angle_min: smallest split angle α (rad) between along- and cross-track speed limits.
+    acc_split_angles: candidate split angles (rad) for the acceleration and jerk limits; each
+        segment keeps the one giving the shortest segment.
+    replan_error / replan_yaw_error: tracking-error bounds (m, rad) that trigger a replan.
+    dt, horizon_steps: default step (s) and length of :meth:`LookaheadPlanner.sample_horizon`.
+    """
+
+    limits: PlannerLimits = field(default_factory=PlannerLimits)
+    lookahead: bool = True
+    corner_speed_rule: str | CornerRule = "cos_half"
+    corner_exponent: float = 1.0
+    #: the "cos_half" rule's speed scale is min(v_max, corner_speed_max) [m/s]: straights may be
+    #: faster than what a corner is entered with
+    corner_speed_max: float = math.inf
+    brake_margin: float = 0.5
+    cross_angle_min: float = math.radians(10.0)
+    acc_split_angles: tuple[float, ...] = tuple(math.radians(d) for d in (15.0, 30.0, 45.0, 60.0))
+    replan_error: float = 0.3
+    replan_yaw_error: float = 0.5
+    dt: float = 0.02
+    horizon_steps: int = 10
+    #: "independent": yaw is its own time-optimal jerk-limited move per segment (the heading turns
+    #: as fast as the yaw limits allow after a goal, then holds the next goal's yaw; the goal is
+    #: passed when both position and yaw have arrived). "synchronized": yaw time-synchronized
+    #: with the position (the heading turns over the whole segment).
+    yaw_timing: str = "synchronized"
+    #: pass speeds searched at each goal, as fractions of the rule's speed (module docstring);
+    #: () keeps the rule's speed
+    pass_speed_fractions: tuple[float, ...] = (1.0, 0.8, 0.6)
+    #: pass directions searched at each goal, offsets (rad) from the bisector toward the next segment
+    pass_direction_offsets: tuple[float, ...] = (0.0, math.radians(15.0), -math.radians(15.0))
+    #: goal missed: this long after a goal's planned pass time with the goal not reached, the
+    #: planner replans to that goal alone, reached at rest (the stop switch can then fire) [s]
+    miss_grace: float = 0.35
+    #: bound on planar speed × |yaw rate| [m·rad/s²] along every segment (inf: none): a segment
+    #: whose reference turns the heading fast while moving fast is stretched in time
+    turn_speed_product: float = math.inf
+    #: the last goal is passed moving along its heading, with rest this far beyond it [m] (0: at
+    #: rest at the last goal). A task ends when the last goal is reached; a robot that misses it
+    #: comes back and stops there (``miss_grace``).
+    run_out: float = 0.0
+
+    def __post_init__(self):
+        if not (callable(self.corner_speed_rule) or self.corner_speed_rule == "cos_half"):
+            raise ValueError(
+                f"corner_speed_rule must be 'cos_half' or a callable, got {self.corner_speed_rule!r}"
+            )
+        for name in ("corner_exponent", "replan_error", "replan_yaw_error", "dt"):
+            value = getattr(self, name)
+            if not (math.isfinite(value) and value > 0.0):
+                raise ValueError(f"PlannerConfig.{name} must be finite and > 0, got {value!r}")
+        if not 0.0 < self.brake_margin <= 1.0:
+            raise ValueError(f"PlannerConfig.brake_margin must be in (0, 1], got {self.brake_margin}")
+        if not 0.0 < self.cross_angle_min < math.pi / 4:
+            raise ValueError("PlannerConfig.cross_angle_min must be in (0, π/4) rad")
+        if not self.acc_split_angles or not all(0.0 < b < math.pi / 2 for b in self.acc_split_angles):
+            raise ValueError("PlannerConfig.acc_split_angles must be non-empty, each in (0, π/2) rad")
+        if int(self.horizon_steps) < 1:
+            raise ValueError("PlannerConfig.horizon_steps must be >= 1")
+        if self.yaw_timing not in ("independent", "synchronized"):
+            raise ValueError("PlannerConfig.yaw_timing must be 'independent' or 'synchronized', "
+                             f"got {self.yaw_timing!r}")
+        if not all(0.0 < f <= 1.0 for f in self.pass_speed_fractions):
+            raise ValueError("PlannerConfig.pass_speed_fractions must each be in (0, 1]")
+        if not (math.isfinite(self.miss_grace) and self.miss_grace >= 0.0):
+            raise ValueError("PlannerConfig.miss_grace must be finite and >= 0")
+
+    def corner_speed(self, turn: float) -> float:
+        """Speed (m/s) allowed through a goal where the path turns by ``|turn|`` rad."""
+        turn = abs(float(turn))
+        if callable(self.corner_speed_rule):
+            v = float(self.corner_speed_rule(turn, self.limits))
+        else:
+            v = min(self.limits.v_max, self.corner_speed_max) * max(0.0, math.cos(turn / 2.0)) ** self.corner_exponent
+        return min(max(v, 0.0), self.limits.v_max)
+
+
+@dataclass(frozen=True)
+class Reference:
+    """Reference base state in the world frame, components (x m, y m, yaw rad).
+
+    pos, vel, acc: shape (3,) for one time or (T, 3) for T times; yaw is unwrapped.
+    """
+
+    pos: np.ndarray
+    vel: np.ndarray
+    acc: np.ndarray
+
+    def as_array(self) -> np.ndarray:
+        """(..., 9) array [x, y, yaw, vx, vy, yaw_rate, ax, ay, yaw_acc]."""
+        return np.concatenate([self.pos, self.vel, self.acc], axis=-1)
+
+
+def check_state(state_w) -> np.ndarray:
+    state = np.asarray(state_w, dtype=float)
+    if state.shape != (6,):
+        raise ValueError(f"state_w must have shape (6,) = (x, y, yaw, vx, vy, yaw_rate), got {state.shape}")
+    if not np.all(np.isfinite(state)):
+        raise ValueError(f"state_w must be finite, got {state}")
+    return state
+
+
+def check_goals(goals_w) -> np.ndarray:
+    goals = np.asarray(goals_w, dtype=float)
+    if goals.ndim != 2 or goals.shape[1] != 3 or goals.shape[0] < 1:
+        raise ValueError(f"goals_w must have shape (N >= 1, 3) = (x, y, yaw), got {goals.shape}")
+    if not np.all(np.isfinite(goals)):
+        raise ValueError("goals_w must be finite")
+    return goals
+
