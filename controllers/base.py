@@ -20,7 +20,8 @@ fields. ``reset`` gets the ids of the envs that start a new episode (their goals
 Register a controller for ``--controller NAME`` in one of three ways: built-ins in
 :data:`BUILTINS`; the entry-point group ``smoothturn.controllers`` in a package's metadata
 (``mine = "my_pkg.ctrl:MyController"``); or ``module:Class`` on the command line. ``NAME:ARG``
-passes ``ARG`` to a registered factory (``smoothturn:path/to/policy``).
+passes ``ARG`` to a registered factory that takes one (``smoothturn:path/to/policy``); naming an
+ARG for one that takes none is an :class:`UnknownControllerError`.
 """
 from __future__ import annotations
 
@@ -32,7 +33,6 @@ from dataclasses import dataclass, fields
 
 import numpy as np
 
-from smoothturn import go2
 from smoothturn.sim import MotorCommand, RobotState
 
 ENTRY_POINT_GROUP = "smoothturn.controllers"
@@ -69,8 +69,10 @@ class Controller(ABC):
     n_lookahead: int = 1
     #: episodes per cell in an evaluation without ``--episodes`` (None: 256 if batched, else 16)
     default_episodes: int | None = None
+    #: the controller's row label in an evaluation when it is passed as an instance (None: ``name``)
+    label: str | None = None
 
-    def reset(self, env_ids: np.ndarray, commands: Commands, state: RobotState) -> None:
+    def reset(self, env_ids: np.ndarray, commands: Commands, state: RobotState) -> None:  # noqa: B027 — optional hook
         """Start new episodes in ``env_ids``; default: nothing to reset."""
 
     @abstractmethod
@@ -92,8 +94,9 @@ class Stand(Controller):
     """PD to the default standing pose at ``go2.STAND_KP``/``STAND_KD``: stays up, never moves."""
 
     name = "stand"
+
     def act(self, state: RobotState, commands: Commands) -> MotorCommand:
-        return MotorCommand.pd(np.tile(go2.DEFAULT_JOINT_POS, (state.num_envs, 1)), go2.STAND_KP, go2.STAND_KD)
+        return MotorCommand.stand(state.num_envs)
 
 
 class Limp(Controller):
@@ -110,19 +113,27 @@ class UnknownControllerError(KeyError):
         return self.args[0]
 
 
-#: Built-in controllers by short name → factory ``(arg: str | None) -> Controller``. Other modules
-#: add theirs with :func:`register`.
-BUILTINS: dict[str, Callable[[str | None], Controller]] = {
-    "stand": lambda arg=None: Stand(),
-    "limp": lambda arg=None: Limp(),
+#: Built-in controllers by short name → factory: ``factory(arg: str | None)`` for the names in
+#: :data:`TAKES_ARG`, ``factory()`` for the others. Other modules add theirs with :func:`register`.
+BUILTINS: dict[str, Callable[..., Controller]] = {
+    "stand": Stand,
+    "limp": Limp,
 }
+#: Built-in names whose factory takes the ``ARG`` of ``NAME:ARG`` (e.g. a policy directory).
+TAKES_ARG: set[str] = set()
 #: Names run by ``smoothturn eval`` when no --controller is given (in this order).
 DEFAULT_EVAL_CONTROLLERS: list[str] = []
 
 
-def register(name: str, factory: Callable[[str | None], Controller], default: bool = False) -> None:
-    """Add a built-in ``name``; ``default`` puts it in the default comparison."""
+def register(name: str, factory: Callable[..., Controller], default: bool = False, takes_arg: bool = False) -> None:
+    """Add a built-in ``name``; ``default`` puts it in the default comparison. ``takes_arg``: the
+    factory is called as ``factory(arg)`` with the ``ARG`` of ``NAME:ARG`` (None without one);
+    otherwise as ``factory()``, and ``NAME:ARG`` is refused."""
     BUILTINS[name] = factory
+    if takes_arg:
+        TAKES_ARG.add(name)
+    else:
+        TAKES_ARG.discard(name)
     if default and name not in DEFAULT_EVAL_CONTROLLERS:
         DEFAULT_EVAL_CONTROLLERS.append(name)
 
@@ -131,7 +142,7 @@ def _entry_points() -> dict[str, importlib.metadata.EntryPoint]:
     return {ep.name: ep for ep in importlib.metadata.entry_points(group=ENTRY_POINT_GROUP)}
 
 
-def _load_builtin_modules() -> None:
+def load_builtin_modules() -> None:
     """Import the modules that register the shipped controllers (policies, MPC) if present."""
     for mod in ("smoothturn.controllers.policy", "smoothturn.controllers.mpc"):
         try:
@@ -143,17 +154,22 @@ def _load_builtin_modules() -> None:
 
 def available() -> list[str]:
     """Names accepted by :func:`make`: built-ins and entry points (``module:Class`` works too)."""
-    _load_builtin_modules()
+    load_builtin_modules()
     return sorted(set(BUILTINS) | set(_entry_points()))
 
 
 def make(spec: str) -> Controller:
     """A controller from ``NAME``, ``NAME:ARG`` or ``module:Class`` (see module docstring)."""
-    _load_builtin_modules()
+    load_builtin_modules()
     name, _, arg = spec.partition(":")
     arg = arg or None
     if name in BUILTINS:
-        return BUILTINS[name](arg)
+        if name in TAKES_ARG:
+            return BUILTINS[name](arg)
+        if arg is not None:
+            raise UnknownControllerError(f"controller {name!r} takes no argument (got --controller {spec!r}); "
+                                         f"use --controller {name}")
+        return BUILTINS[name]()
     eps = _entry_points()
     if name in eps:
         obj = eps[name].load()

@@ -2,20 +2,28 @@
 :func:`~smoothturn.eval.stress.stress` and :func:`play`."""
 from __future__ import annotations
 
-import argparse
+import sys
 import time
+import warnings
 from pathlib import Path
 
 
+def _one_line_warning(message, category, filename, lineno, file=None, line=None) -> None:
+    print(f"smoothturn: warning: {message}", file=file or sys.stderr)
+
+
 def _user_errors(fn):
-    """Run ``fn`` turning the core's user-fixable errors into the CLI's one-line UserError."""
+    """Run ``fn`` turning the core's user-fixable errors into the CLI's one-line UserError, and
+    its warnings (e.g. a damaged cell that is run again) into one line each."""
     from smoothturn.controllers import UnknownControllerError
     from smoothturn.errors import UserError
     from smoothturn.tracks import TrackFileError
 
     from .render import RenderError
     try:
-        return fn()
+        with warnings.catch_warnings():
+            warnings.showwarning = _one_line_warning
+            return fn()
     except (UnknownControllerError, TrackFileError, RenderError) as exc:
         raise UserError(str(exc)) from None
     except ValueError as exc:  # bad thresholds, EvalError
@@ -34,7 +42,8 @@ def _eval_kwargs(args) -> dict:
     return dict(controllers=args.controller or default_controllers(),  # EvalError naming a default that cannot be built
                 tracks=args.track or None, thresholds=args.threshold or None, episodes=args.episodes,
                 seed=args.seed, jobs=args.jobs, time_limit=args.time_limit, sim_config=_sim_config(args),
-                progress=not args.no_progress, backend=args.backend, address=args.address, metrics=args.metrics)
+                progress=not args.no_progress, backend=args.backend, address=args.address, metrics=args.metrics,
+                fresh=args.fresh)
 
 
 def _cmd_eval(args) -> int:
@@ -76,20 +85,25 @@ def _add_eval_options(p, out_default: str) -> None:
     p.add_argument("--threshold", action="append", metavar="XY,YAW_DEG,XY_STOP,YAW_STOP_DEG", default=[],
                    help="reach thresholds, inf allowed (repeatable; default: the paper's four settings)")
     p.add_argument("--episodes", type=int, default=None,
-                   help="episodes per cell (default: each controller's default_episodes: 256 for the policies, 64 for the MPCs)")
-    p.add_argument("--seed", type=int, default=0, help="episode i is randomized from (seed, i) alone")
-    p.add_argument("--out", default=out_default, metavar="DIR", help="output directory")
+                   help="episodes per cell (default: each controller's default_episodes: 256 for the policies, "
+                        "64 for the MPCs)")
+    p.add_argument("--seed", type=int, default=0,
+                   help="episode i is randomized from (seed, i) alone (default: %(default)s)")
+    p.add_argument("--out", default=out_default, metavar="DIR", help="output directory (default: %(default)s)")
+    p.add_argument("--fresh", action="store_true",
+                   help="run every cell again, ignoring (and overwriting) the finished cells in --out")
     p.add_argument("--jobs", type=int, default=None,
                    help="cores to use (default: all; with --backend ray, the cluster's CPUs)")
     p.add_argument("--time-limit", type=float, default=None, metavar="SECONDS",
                    help="episode time limit for every track (default: each track's own: its file's time_limit, "
                         "else 10 s for the paper's tracks and max(10, length/1 m/s + turning/2 rad/s))")
     p.add_argument("--sim-dt", type=float, default=0.005, metavar="SECONDS",
-                   help="physics step for every controller (sim-to-sim robustness checks)")
+                   help="physics step for every controller (sim-to-sim robustness checks; default: %(default)s)")
     p.add_argument("--metrics", action="store_true",
                    help="add the effort/quality table (cost of transport, peak torque, foot slip, jerk) to table.md")
     p.add_argument("--backend", choices=("local", "ray"), default="local",
-                   help="where cells run: worker processes here, or Ray tasks (pip install 'smoothturn[ray]')")
+                   help="where cells run: worker processes here, or Ray tasks (pip install 'smoothturn[ray]'; "
+                        "default: %(default)s)")
     p.add_argument("--address", default=None, metavar="ADDR",
                    help="Ray cluster address for --backend ray (default: start a local Ray instance)")
     p.add_argument("--no-plots", action="store_true", help="skip the PNG plots")
@@ -123,8 +137,7 @@ def add_cli(subparsers) -> None:
         "eval", help="compare controllers on tracks (the paper's Table 1)",
         description="Evaluate controllers on goal tracks under reach-threshold settings; writes results.json, "
                     "results.csv, table.md, plots/ and per-episode records (cells/*/episodes.jsonl) to --out. "
-                    "Rerunning with the same --out reuses finished cells. See docs/eval.md.",
-        formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+                    "Rerunning with the same --out reuses finished cells. See docs/eval.md.")
     _add_eval_options(p, "eval_out")
     p.add_argument("--perturb", default=None, metavar="AXIS=LEVEL",
                    help="one perturbation for every episode: push=M/S, friction=SCALE, payload=KG, motor=SCALE, "
@@ -135,8 +148,7 @@ def add_cli(subparsers) -> None:
         "stress", help="sweep one perturbation (push, friction, payload, motor, latency, noise) over levels",
         description="Evaluate controllers under one perturbation axis at each of --levels; writes stress.json "
                     "({axis, levels, runs: [eval row + level]}), stress.md, plots/stress_<axis>_<track>.png (SR and FR "
-                    "against the level) and everything eval writes to --out; rerunning resumes. See docs/eval.md.",
-        formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+                    "against the level) and everything eval writes to --out; rerunning resumes. See docs/eval.md.")
     st.add_argument("--axis", required=True, choices=("push", "friction", "payload", "motor", "latency", "noise"))
     st.add_argument("--levels", required=True, metavar="L1,L2,...",
                     help="levels: push m/s, friction scale, payload kg, motor scale, latency ms, noise scale")
@@ -146,20 +158,21 @@ def add_cli(subparsers) -> None:
     q = subparsers.add_parser(
         "play", help="watch one episode (viewer) or record it (--video)",
         description="Run one evaluation episode and show it in MuJoCo's passive viewer, or render it offscreen "
-                    "to --video out.mp4|out.gif (needs MUJOCO_GL=egl, or MUJOCO_GL=osmesa with libosmesa6 on CPU).",
-        formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+                    "to --video out.mp4|out.gif (headless, the OpenGL backend is EGL, else OSMesa, unless "
+                    "MUJOCO_GL names one).")
     q.add_argument("--controller", required=True, metavar="NAME", help="NAME, NAME:ARG or module:Class")
     q.add_argument("--track", required=True, metavar="NAME|FILE")
     q.add_argument("--threshold", metavar="XY,YAW_DEG,XY_STOP,YAW_STOP_DEG", default=None,
                    help="reach thresholds (default: 0.2,30,0.5,60)")
-    q.add_argument("--seed", type=int, default=0)
-    q.add_argument("--episode", type=int, default=0, help="which episode of the seed (as in eval)")
+    q.add_argument("--seed", type=int, default=0, help="as in eval (default: %(default)s)")
+    q.add_argument("--episode", type=int, default=0,
+                   help="which episode of the seed, as in eval (default: %(default)s)")
     q.add_argument("--time-limit", type=float, default=None, metavar="SECONDS",
                    help="episode time limit (default: the track's own, as in eval)")
-    q.add_argument("--sim-dt", type=float, default=0.005, metavar="SECONDS")
+    q.add_argument("--sim-dt", type=float, default=0.005, metavar="SECONDS", help="physics step (default: %(default)s)")
     q.add_argument("--video", default=None, metavar="OUT.mp4|OUT.gif", help="render offscreen to this file")
-    q.add_argument("--width", type=int, default=480)
-    q.add_argument("--height", type=int, default=360)
-    q.add_argument("--fps", type=float, default=25.0)
+    q.add_argument("--width", type=int, default=480, help="video width [px] (default: %(default)s)")
+    q.add_argument("--height", type=int, default=360, help="video height [px] (default: %(default)s)")
+    q.add_argument("--fps", type=float, default=25.0, help="video frames per second (default: %(default)s)")
     q.set_defaults(func=_cmd_play)
 

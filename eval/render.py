@@ -69,7 +69,8 @@ def build_render_model():
         g.mass = 0
     grid = spec.add_texture(name="grid", type=mujoco.mjtTexture.mjTEXTURE_2D,
                             builtin=mujoco.mjtBuiltin.mjBUILTIN_CHECKER, mark=mujoco.mjtMark.mjMARK_EDGE,
-                            rgb1=[0.5, 0.54, 0.6], rgb2=[0.41, 0.45, 0.51], markrgb=[0.85, 0.87, 0.9], width=128, height=128)
+                            rgb1=[0.5, 0.54, 0.6], rgb2=[0.41, 0.45, 0.51], markrgb=[0.85, 0.87, 0.9],
+                            width=128, height=128)
     mat = spec.add_material(name="grid", texrepeat=[1, 1], texuniform=True, reflectance=0.05)
     mat.textures[mujoco.mjtTextureRole.mjTEXROLE_RGB] = grid.name
     floor = spec.geom("floor")
@@ -123,7 +124,7 @@ def _overlay(scene, batch: EpisodeBatch, trail: _Trail) -> None:
     radii = [float(np.max(np.atleast_1d(r))) for r in (th.xy, th.xy_stop)]
     for i, (x, y, yaw) in enumerate(tr.goals_w[0, :n]):
         rgba = np.array(_GOAL_DONE if i < k else _GOAL, dtype=np.float32)
-        for r, alpha in zip(radii, (0.35, 0.12)):
+        for r, alpha in zip(radii, (0.35, 0.12), strict=True):
             if math.isfinite(r) and r > 0:
                 _add_geom(scene, mujoco.mjtGeom.mjGEOM_CYLINDER, [r, 0.002, 0], [x, y, 0.003 + 0.001 * alpha],
                           np.eye(3), [*rgba[:3], alpha])
@@ -133,7 +134,7 @@ def _overlay(scene, batch: EpisodeBatch, trail: _Trail) -> None:
         if g is not None:
             mujoco.mjv_connector(g, mujoco.mjtGeom.mjGEOM_ARROW, 0.05, a, b)
     pts = trail.points
-    for p0, p1 in zip(pts[:-1], pts[1:]):
+    for p0, p1 in zip(pts[:-1], pts[1:], strict=True):
         g = _add_geom(scene, mujoco.mjtGeom.mjGEOM_CAPSULE, [0, 0, 0], [0, 0, 0], np.eye(3), _TRAIL)
         if g is None:
             break

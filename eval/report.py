@@ -13,6 +13,8 @@ import numpy as np
 from smoothturn.fileio import write_text_atomic
 from smoothturn.task import Thresholds
 
+from .cells import threshold_key
+
 #: Columns of results.csv, in order (thresholds flattened; extra row keys are appended).
 CSV_COLUMNS = ["controller", "track", "xy", "yaw_deg", "xy_stop", "yaw_stop_deg", "episodes", "success_rate",
                "fall_rate", "timeout_rate", "error_rate", "time_mean", "time_std", "mean_speed",
@@ -21,7 +23,8 @@ CSV_COLUMNS = ["controller", "track", "xy", "yaw_deg", "xy_stop", "yaw_stop_deg"
                "foot_slip", "base_angular_jerk", "perturb_axis", "perturb_level"]
 
 
-def _slug(text: str) -> str:
+def file_slug(text: str) -> str:
+    """``text`` as a file-name part (runs of other characters than ``A-Za-z0-9._-`` become ``-``)."""
     return re.sub(r"[^A-Za-z0-9._-]+", "-", text).strip("-") or "track"
 
 
@@ -41,10 +44,6 @@ def write_reports(results, out: Path) -> None:
 
 
 # --------------------------------------------------------------------------- table.md
-
-
-def _th_key(d: dict) -> tuple:
-    return tuple(str(d[k]) for k in ("xy", "yaw_deg", "xy_stop", "yaw_stop_deg"))
 
 
 def _pct(x) -> str:
@@ -70,6 +69,11 @@ def _pkey(d: dict | None):
     return d["axis"], float(d["level"])
 
 
+def _rows_by_cell(runs: list[dict]) -> dict[tuple, dict]:
+    """Rows by (thresholds key, controller, perturbation key, track)."""
+    return {(threshold_key(r["thresholds"]), r["controller"], _pkey(r.get("perturb")), r["track"]): r for r in runs}
+
+
 def _entries(cfg) -> list[tuple[str, dict | None, str]]:
     """(controller, perturbation dict or None, label) per table row, controllers first."""
     perts = cfg.get("perturb") or [None]
@@ -83,9 +87,10 @@ def table_markdown(results) -> str:
     cfg = results.config
     tracks = [t["name"] for t in cfg["tracks"]]
     ctrls = _entries(cfg)
-    by = {(_th_key(r["thresholds"]), r["controller"], _pkey(r.get("perturb")), r["track"]): r for r in results.runs}
+    by = _rows_by_cell(results.runs)
     lines = ["# Fall rate (FR), success rate (SR) and completion time of successful episodes", "",
-             f"{_episodes_text(cfg['episodes'])} episodes per cell, seed {cfg['seed']}, time limit {_limit_text(cfg['time_limit'])}, "
+             f"{_episodes_text(cfg['episodes'])} episodes per cell, seed {cfg['seed']}, "
+             f"time limit {_limit_text(cfg['time_limit'])}, "
              f"sim dt {cfg['sim']['dt']:g} s. Time is mean ± std over successful episodes (— when none). "
              "Best per threshold setting and track in bold (when two or more controllers ran).", ""]
     head = ["(ε_xy, ε_θ)(ε⁺_xy, ε⁺_θ)", "Controller"]
@@ -95,7 +100,7 @@ def table_markdown(results) -> str:
     lines.append("|" + "|".join([":--", ":--"] + ["--:"] * (3 * len(tracks))) + "|")
     notes = []
     for thd in cfg["thresholds"]:
-        tk = _th_key(thd)
+        tk = threshold_key(thd)
         th = Thresholds.from_json(thd)
         best = {}
         for t in tracks:
@@ -158,16 +163,17 @@ def metrics_markdown(results) -> list[str]:
     episodes of cost of transport, peak torque ratio, foot slip and base angular jerk (eval/effort.py)."""
     cfg = results.config
     tracks = [t["name"] for t in cfg["tracks"]]
-    by = {(_th_key(r["thresholds"]), r["controller"], _pkey(r.get("perturb")), r["track"]): r for r in results.runs}
+    by = _rows_by_cell(results.runs)
     lines = ["# Effort and motion quality (means over all episodes, each up to its end)", "",
              "CoT: positive joint work ÷ (m g × path length); peak τ/τmax: largest joint torque over its limit; "
              "slip: mean horizontal speed of feet in contact; angular jerk: RMS of d²ω/dt² at 50 Hz "
              "(docs/eval.md).", ""]
-    head = ["(ε_xy, ε_θ)(ε⁺_xy, ε⁺_θ)", "Controller"] + [f"{t} {title}" for t in tracks for _, title, _ in METRIC_COLUMNS]
+    head = ["(ε_xy, ε_θ)(ε⁺_xy, ε⁺_θ)", "Controller"]
+    head += [f"{t} {title}" for t in tracks for _, title, _ in METRIC_COLUMNS]
     lines.append("| " + " | ".join(head) + " |")
     lines.append("|" + "|".join([":--", ":--"] + ["--:"] * (len(METRIC_COLUMNS) * len(tracks))) + "|")
     for thd in cfg["thresholds"]:
-        tk = _th_key(thd)
+        tk = threshold_key(thd)
         for i, (c, pd, name) in enumerate(_entries(cfg)):
             cells = [Thresholds.from_json(thd).label() if i == 0 else "", name]
             for t in tracks:
@@ -192,7 +198,7 @@ def write_plots(results, out: Path) -> list[Path]:
     ths = cfg["thresholds"]
     plot_dir = out / "plots"
     plot_dir.mkdir(parents=True, exist_ok=True)
-    cells = {(_th_key(c.row["thresholds"]), c.row["controller"], c.row["track"]): c for c in results.cells}
+    cells = {(threshold_key(c.row["thresholds"]), c.row["controller"], c.row["track"]): c for c in results.cells}
     vmax = max([float(np.nanmax(a[:, 3])) for c in results.cells for a in c.trajectories.values() if len(a)]
                + [0.5])
     norm = matplotlib.colors.Normalize(0.0, vmax)
@@ -207,7 +213,7 @@ def write_plots(results, out: Path) -> list[Path]:
         for i, thd in enumerate(ths):
             for j, c in enumerate(ctrls):
                 ax = axes[i, j]
-                cell = cells.get((_th_key(thd), c, name))
+                cell = cells.get((threshold_key(thd), c, name))
                 for a in (cell.trajectories.values() if cell else []):
                     if len(a) < 2:
                         continue
@@ -225,7 +231,7 @@ def write_plots(results, out: Path) -> list[Path]:
         sm = matplotlib.cm.ScalarMappable(norm=norm, cmap="viridis")
         fig.colorbar(sm, ax=axes, label="base speed (m/s)", shrink=0.6)
         fig.suptitle(f"{name}: trajectories coloured by speed (first episodes), goals as blue arrows")
-        p = plot_dir / f"{_slug(name)}_trajectories.png"
+        p = plot_dir / f"{file_slug(name)}_trajectories.png"
         fig.savefig(p, dpi=110)
         plt.close(fig)
         written.append(p)
@@ -236,7 +242,7 @@ def write_plots(results, out: Path) -> list[Path]:
         for i, thd in enumerate(ths):
             ax = axes[i, 0]
             for j, c in enumerate(ctrls):
-                cell = cells.get((_th_key(thd), c, name))
+                cell = cells.get((threshold_key(thd), c, name))
                 for k, a in enumerate(cell.trajectories.values() if cell else []):
                     ax.plot(a[:, 0], a[:, 3], color=colors[j % len(colors)], lw=1.0, alpha=0.7,
                             label=c if k == 0 else None)
@@ -247,7 +253,7 @@ def write_plots(results, out: Path) -> list[Path]:
                 ax.legend(fontsize=8, loc="upper right")
         axes[-1, 0].set_xlabel("time (s)")
         fig.suptitle(f"{name}: planar base speed over time (until each episode ends)")
-        p = plot_dir / f"{_slug(name)}_speed.png"
+        p = plot_dir / f"{file_slug(name)}_speed.png"
         fig.savefig(p, dpi=110)
         plt.close(fig)
         written.append(p)

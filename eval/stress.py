@@ -17,8 +17,9 @@ from pathlib import Path
 from smoothturn.fileio import write_text_atomic
 from smoothturn.task import Thresholds
 
+from .cells import threshold_key
 from .perturb import AXES, Perturbation
-from .report import _slug, _th_key
+from .report import file_slug
 from .runner import evaluate
 
 
@@ -45,7 +46,7 @@ def stress_json(axis: str, levels: list[float], res) -> dict:
 
 
 def _rows(doc) -> dict:
-    return {(_th_key(r["thresholds"]), r["controller"], r["track"], r["level"]): r for r in doc["runs"]}
+    return {(threshold_key(r["thresholds"]), r["controller"], r["track"], r["level"]): r for r in doc["runs"]}
 
 
 def stress_markdown(doc) -> str:
@@ -58,7 +59,7 @@ def stress_markdown(doc) -> str:
     for tr in cfg["tracks"]:
         t = tr["name"]
         for thd in cfg["thresholds"]:
-            tk = _th_key(thd)
+            tk = threshold_key(thd)
             lines += [f"## {t}, {Thresholds.from_json(thd).label()}", ""]
             head = ["Controller"] + [f"{axis} {lv:g} {unit}" for lv in doc["levels"]]
             lines.append("| " + " | ".join(head) + " |")
@@ -97,13 +98,13 @@ def write_stress_plots(doc, out: Path) -> list[Path]:
         fig, axes = plt.subplots(len(ths), 2, figsize=(9.0, 2.6 * len(ths) + 0.6), squeeze=False, sharex=True,
                                  constrained_layout=True)
         for i, thd in enumerate(ths):
-            tk = _th_key(thd)
+            tk = threshold_key(thd)
             for j, (key, title) in enumerate((("success_rate", "SR (%)"), ("fall_rate", "FR (%)"))):
                 ax = axes[i, j]
                 for c in cfg["controllers"]:
                     pts = [(lv, 100 * by[(tk, c, t, lv)][key]) for lv in levels if (tk, c, t, lv) in by]
                     if pts:
-                        ax.plot(*zip(*pts), marker="o", label=c)
+                        ax.plot(*zip(*pts, strict=True), marker="o", label=c)
                 ax.set_ylim(-3, 103)
                 ax.set_ylabel(title)
                 ax.set_title(f"{t} {Thresholds.from_json(thd).label()}", fontsize=9)
@@ -112,7 +113,7 @@ def write_stress_plots(doc, out: Path) -> list[Path]:
                     ax.set_xlabel(f"{doc['axis']} ({doc['unit']})")
         axes[0, 0].legend(fontsize=8)
         fig.suptitle(f"{t}: success and fall rate against {doc['axis']}")
-        p = plot_dir / f"stress_{doc['axis']}_{_slug(t)}.png"
+        p = plot_dir / f"stress_{doc['axis']}_{file_slug(t)}.png"
         fig.savefig(p, dpi=110)
         plt.close(fig)
         written.append(p)

@@ -450,8 +450,8 @@ def test_play_video_shows_robot_goals_and_floor(tmp_path):
 
 def test_progress_estimate_weights_episodes_by_measured_controller_cost():
     """The bar's total is the estimated wall seconds: measured rate per controller once known."""
-    from smoothturn.eval.runner import _CostProgress
-    bar = _CostProgress([("mpc", 64), ("policy", 256), ("mpc", 64), ("policy", 256)],
+    from smoothturn.eval.progress import CostProgress
+    bar = CostProgress([("mpc", 64), ("policy", 256), ("mpc", 64), ("policy", 256)],
                         {"mpc": 1.0, "policy": 1.0}, enabled=False)
     assert bar.bar.total == pytest.approx(640.0)  # priors alike: episodes count alike
     bar.cell_done("mpc", 64, 16.0)  # 0.25 s per MPC episode
@@ -466,10 +466,10 @@ def test_progress_estimate_weights_episodes_by_measured_controller_cost():
 
 
 def test_expensive_cells_split_into_episode_chunks_with_the_same_numbers():
-    from smoothturn.eval.runner import _chunks
-    assert _chunks([1.0, 4.0], [64, 64], 2, [16, 16]) == [1, 2]  # the expensive cell gets both workers
-    assert _chunks([1.0] * 4, [64] * 4, 2, [16] * 4) == [1] * 4  # enough cells: no split
-    assert _chunks([4.0], [20], 2, [16]) == [1]  # too few episodes for two chunks
+    from smoothturn.eval.schedule import chunk_counts
+    assert chunk_counts([1.0, 4.0], [64, 64], 2, [16, 16]) == [1, 2]  # the expensive cell gets both workers
+    assert chunk_counts([1.0] * 4, [64] * 4, 2, [16] * 4) == [1] * 4  # enough cells: no split
+    assert chunk_counts([4.0], [20], 2, [16]) == [1]  # too few episodes for two chunks
     kw = dict(time_limit=0.3, progress=False, plots=False)
     split = evaluate(["stand"], ["60cw"], [TH], episodes=32, jobs=2, **kw)  # one cell, two chunks
     whole = evaluate(["stand"], ["60cw"], [TH], episodes=32, jobs=1, **kw)

@@ -17,7 +17,7 @@ from smoothturn.eval.perturb import (
     parse_levels,
     push_schedule,
 )
-from smoothturn.eval.runner import EpisodeBatch
+from smoothturn.eval import EpisodeBatch
 from smoothturn.sim import MotorCommand, Randomization, SimConfig, Simulation
 from smoothturn.task import Thresholds
 from smoothturn.tracks import paper_track
