@@ -1,5 +1,6 @@
-"""Convex MPC: QP physics and constraints, batched kinematics and condensing against Pinocchio and
-CasADi, batched against single-env commands, per-env failure isolation, short simulations."""
+"""Convex MPC: QP physics and constraints, batched kinematics against Pinocchio, the numpy condensing
+against the CasADi definition of the QP, batched against single-env commands, per-env failure
+isolation, short simulations."""
 from dataclasses import replace
 
 import numpy as np
@@ -8,24 +9,26 @@ import pytest
 
 from smoothturn import go2
 from smoothturn.controllers import make
-from smoothturn.controllers.base import Commands
+from smoothturn.controllers.base import Commands, Controller
 from smoothturn.controllers.mpc import (
     BatchedConvexMPC,
     LegKinematics,
+    MPCConfig,
     MPCController,
     MPCControllerConfig,
-    UnbatchedMPCController,
     condense_batch,
 )
 from smoothturn.controllers.mpc.controller import STAND_KD, STAND_KP
 from smoothturn.controllers.mpc.reference import TwistReference
-from smoothturn.controllers.mpc.srb import FORCE_DECIMALS, GRAVITY
+from smoothturn.controllers.mpc.solver import FORCE_DECIMALS
+from smoothturn.controllers.mpc.srb import GRAVITY
+from smoothturn.geometry import wrap_to_pi
 from smoothturn.sim import Randomization, SimConfig, Simulation
 
 
 @pytest.fixture(scope="module")
 def ref_ctrl():
-    return UnbatchedMPCController()
+    return MPCController()
 
 
 FEET = np.array([[0.17, 0.16, 0.02], [0.17, -0.16, 0.02], [-0.21, 0.16, 0.02], [-0.21, -0.16, 0.02]])
@@ -57,57 +60,50 @@ def _random_problems(rng, B, N):
         contacts = rng.random((N, 4)) < 0.6
         contacts[:, 0] |= ~contacts.any(1)  # at least one foot down
         probs.append((x0, xref, r, yaw, contacts))
-    return [np.array(a) for a in zip(*probs)]
+    return [np.array(a) for a in zip(*probs, strict=True)]
 
 
-def test_standing_qp_balances_gravity(ref_ctrl):
-    for mpc in (ref_ctrl.mpc, BatchedConvexMPC(ref_ctrl.mass, ref_ctrl.inertia_b, ref_ctrl.cfg.mpc)):
-        mpc.reset()
-        x0, xref, r, yaw = _problem(mpc.cfg.horizon)
-        contacts = np.ones((mpc.cfg.horizon, 4), bool)
-        if isinstance(mpc, BatchedConvexMPC):
-            forces, ok = mpc.solve(x0[None], xref[None], r[None], yaw[None], contacts[None])
-            forces, ok = forces[0], ok[0]
-        else:
-            forces, ok = mpc.solve(x0, xref, r, yaw, contacts)
-        assert ok
-        f = forces[0]
-        np.testing.assert_allclose(f.sum(0), [0.0, 0.0, mpc.mass * GRAVITY], atol=0.5)
-        torque = sum(np.cross(FEET[i] - x0[3:6], f[i]) for i in range(4))
-        np.testing.assert_allclose(torque, 0.0, atol=0.05)
+@pytest.mark.parametrize("builder", ["condensed", "casadi"])
+def test_standing_qp_balances_gravity(ref_ctrl, builder):
+    mpc = BatchedConvexMPC(ref_ctrl.mass, ref_ctrl.inertia_b, replace(ref_ctrl.cfg.mpc, qp_builder=builder))
+    x0, xref, r, yaw = _problem(mpc.cfg.horizon)
+    contacts = np.ones((mpc.cfg.horizon, 4), bool)
+    forces, ok = mpc.solve(x0[None], xref[None], r[None], yaw[None], contacts[None])
+    assert ok[0]
+    f = forces[0, 0]
+    np.testing.assert_allclose(f.sum(0), [0.0, 0.0, mpc.mass * GRAVITY], atol=0.5)
+    torque = sum(np.cross(FEET[i] - x0[3:6], f[i]) for i in range(4))
+    np.testing.assert_allclose(torque, 0.0, atol=0.05)
 
 
 def test_friction_cone_and_swing_legs_hold(ref_ctrl):
-    mpc = ref_ctrl.mpc
-    bmpc = BatchedConvexMPC(ref_ctrl.mass, ref_ctrl.inertia_b, ref_ctrl.cfg.mpc)
+    """Random QPs: every solved force is in the box pyramid and the normal-force bounds, and swing feet get 0."""
+    cfg = replace(ref_ctrl.cfg.mpc, friction_cone="box")
+    bmpc = BatchedConvexMPC(ref_ctrl.mass, ref_ctrl.inertia_b, cfg)
     rng = np.random.default_rng(0)
-    mu, N = mpc.cfg.mu, mpc.cfg.horizon
+    mu, N = cfg.mu, cfg.horizon
     x0, xref, r, yaw, contacts = _random_problems(rng, 20, N)
     bmpc.resize(20)
     bforces, bok = bmpc.solve(x0, xref, r, yaw, contacts)
     assert bok.all(), bmpc.last_status  # the QP is always feasible (f = 0): no fallback
     for b in range(20):
-        mpc.reset()
-        forces, ok = mpc.solve(x0[b], xref[b], r[b], yaw[b], contacts[b])
-        assert ok, mpc.last_status
-        assert mpc.qp.model.dim == 3 * contacts[b].sum()  # only stance forces are variables
-        for F in (forces, bforces[b]):
-            assert np.isfinite(F).all()
-            fz = F[..., 2]
-            tol = 1e-2
-            assert (np.abs(F[..., 0]) <= mu * fz + tol).all()
-            assert (np.abs(F[..., 1]) <= mu * fz + tol).all()
-            assert (fz >= mpc.cfg.fz_min * contacts[b] - tol).all() and (fz <= mpc.cfg.fz_max + tol).all()
-            np.testing.assert_allclose(F[~contacts[b]], 0.0, atol=tol)
+        F = bforces[b]
+        assert np.isfinite(F).all()
+        fz = F[..., 2]
+        tol = 1e-2
+        assert (np.abs(F[..., 0]) <= mu * fz + tol).all()
+        assert (np.abs(F[..., 1]) <= mu * fz + tol).all()
+        assert (fz >= cfg.fz_min * contacts[b] - tol).all() and (fz <= cfg.fz_max + tol).all()
+        np.testing.assert_array_equal(F[~contacts[b]], 0.0)
+    assert np.abs(bforces[..., :2]).max() > 1.0  # tangential forces were asked for
 
 
 def test_diamond_cone_is_mujocos_pyramid_and_holds_in_the_qp(ref_ctrl):
     """``friction_cone="diamond"``: |f_x| + |f_y| ≤ μ f_z in world axes. That is MuJoCo's pyramidal cone
     on the floor (its edges n ± μ t₁, n ± μ t₂, with the contact frame's tangents on the world axes,
-    read here from a simulated stance); the batched and the one-env QPs both keep their forces in it."""
+    read here from a simulated stance); the QP keeps its forces in it."""
     import mujoco
 
-    from smoothturn.controllers.mpc import ConvexMPC, MPCConfig
     from smoothturn.controllers.mpc.srb import project_to_cone
     from smoothturn.sim import MotorCommand
 
@@ -126,7 +122,6 @@ def test_diamond_cone_is_mujocos_pyramid_and_holds_in_the_qp(ref_ctrl):
 
     cfg = replace(MPCConfig(), friction_cone="diamond", mu=0.55)
     bmpc = BatchedConvexMPC(ref_ctrl.mass, ref_ctrl.inertia_b, cfg)
-    one = ConvexMPC(ref_ctrl.mass, ref_ctrl.inertia_b, cfg)
     rng = np.random.default_rng(1)
     x0, xref, r, yaw, contacts = _random_problems(rng, 12, cfg.horizon)
     x0[:, 9:11] += rng.uniform(-2, 2, (12, 2))  # hard pushes ask for large diagonal forces
@@ -134,14 +129,10 @@ def test_diamond_cone_is_mujocos_pyramid_and_holds_in_the_qp(ref_ctrl):
     bforces, bok = bmpc.solve(x0, xref, r, yaw, contacts)
     assert bok.all()
     diagonal = 0.0
-    for b in range(12):
-        one.reset()
-        forces, ok = one.solve(x0[b], xref[b], r[b], yaw[b], contacts[b])
-        assert ok
-        for F in (forces, bforces[b]):
-            l1 = np.abs(F[..., 0]) + np.abs(F[..., 1])
-            assert (l1 <= cfg.mu * F[..., 2] + 1e-2).all()
-            diagonal = max(diagonal, float(np.max(np.minimum(np.abs(F[..., 0]), np.abs(F[..., 1])))))
+    for F in bforces:
+        l1 = np.abs(F[..., 0]) + np.abs(F[..., 1])
+        assert (l1 <= cfg.mu * F[..., 2] + 1e-2).all()
+        diagonal = max(diagonal, float(np.max(np.minimum(np.abs(F[..., 0]), np.abs(F[..., 1])))))
     assert diagonal > 1.0  # the test exercised diagonal forces, where box and diamond differ
     f = project_to_cone(np.array([[30.0, -30.0, 100.0], [10.0, 0.0, 100.0]]), 0.5, "diamond")
     np.testing.assert_allclose(f, [[25.0, -25.0, 100.0], [10.0, 0.0, 100.0]])
@@ -150,15 +141,21 @@ def test_diamond_cone_is_mujocos_pyramid_and_holds_in_the_qp(ref_ctrl):
 
 
 def test_batched_condensing_equals_casadi(ref_ctrl):
-    """The structured numpy condensing gives CasADi's dense Suᵀ Q Su (H, g) for every env."""
+    """The structured numpy condensing (the default builder) gives the (H, g) of the QP's CasADi
+    definition (``qp_builder="casadi"``: dense Suᵀ Q Su) for every env, to 1e-10 relative."""
     mpc = ref_ctrl.mpc
+    casadi = BatchedConvexMPC(mpc.mass, mpc.inertia_b, replace(mpc.cfg, qp_builder="casadi"))
     rng = np.random.default_rng(3)
     x0, xref, r, yaw, _ = _random_problems(rng, 5, mpc.cfg.horizon)
     H, g = condense_batch(mpc.mass, mpc.inertia_b, mpc.cfg, x0, xref, r, yaw, mpc.q, mpc.cfg.alpha)
+    Hs, Hc, gc = casadi.matrices(x0, xref, r, yaw)
+    assert not Hc.any()  # the CasADi builder gives each env's whole H
+    assert np.abs(H).max() > 0.1 and np.abs(g).max() > 0.1  # non-trivial matrices
     for b in range(5):
-        Hc, gc = mpc.matrices(x0[b], xref[b], r[b], yaw[b])
-        np.testing.assert_allclose(H[b], Hc, rtol=1e-10, atol=1e-12 * np.abs(Hc).max())
-        np.testing.assert_allclose(g[b], gc, rtol=1e-10, atol=1e-12 * np.abs(gc).max())
+        np.testing.assert_allclose(H[b], Hs[b], rtol=1e-10, atol=1e-12 * np.abs(Hs[b]).max())
+        np.testing.assert_allclose(g[b], gc[b], rtol=1e-10, atol=1e-12 * np.abs(gc[b]).max())
+    with pytest.raises(ValueError, match="qp_builder"):
+        MPCConfig(qp_builder="dense")
 
 
 #: One step of the grid the MPC rounds its forces to [N] (+ float slack): solutions may sit one step apart.
@@ -194,8 +191,7 @@ def test_qp_forces_do_not_depend_on_where_the_data_sit_in_memory(ref_ctrl):
 
 
 def test_batched_qp_matches_single_qp_and_is_independent_per_env(ref_ctrl):
-    """Same QPs solved in one batch, one by one, and by the box-constrained one-env solver agree to
-    solver tolerance; a non-finite env falls back alone."""
+    """Same QPs solved in one batch and one by one agree to the force grid; a non-finite env falls back alone."""
     cfg = replace(ref_ctrl.cfg.mpc, eps_abs=1e-8)
     rng = np.random.default_rng(4)
     B = 6
@@ -205,15 +201,11 @@ def test_batched_qp_matches_single_qp_and_is_independent_per_env(ref_ctrl):
     F, ok = batch.solve(x0, xref, r, yaw, contacts)
     assert ok.all()
     single = BatchedConvexMPC(ref_ctrl.mass, ref_ctrl.inertia_b, cfg)
-    one = type(ref_ctrl.mpc)(ref_ctrl.mass, ref_ctrl.inertia_b, cfg)
     for b in range(B):
         f1, ok1 = single.solve(x0[b:b + 1], xref[b:b + 1], r[b:b + 1], yaw[b:b + 1], contacts[b:b + 1])
         single.reset()
+        assert ok1[0]
         np.testing.assert_allclose(F[b], f1[0], atol=GRID)
-        f2, ok2 = one.solve(x0[b], xref[b], r[b], yaw[b], contacts[b])
-        one.reset()
-        assert ok2
-        np.testing.assert_allclose(F[b, 0], f2[0], atol=0.05)  # forces applied now [N]
     # env 2 gets non-finite data: it alone falls back, the others keep their solutions
     x0_bad = x0.copy()
     x0_bad[2, 0] = np.nan
@@ -316,22 +308,37 @@ def test_standing_robot_holds_height_with_mpc_forces():
     assert all(np.all(c.kp == 0.0) for c in cmds)  # torque control throughout, never the stand fallback
 
 
+@pytest.mark.slow
 def test_batched_trots_and_turns():
-    """Two envs in one batch: both trot forward at 0.8 m/s and turn at 1 rad/s without falling."""
+    """Two envs in one batch trot an arc at 0.8 m/s and 1 rad/s: after 2.5 s each is within 0.1 m of
+    the reference, its heading within 0.1 rad of the previewed one, and from 1 s on its mean forward
+    speed and yaw rate are within 10 % of the reference's (measured: 0.03 m, 0.77 m/s, 1.00 rad/s)."""
     ctrl = MPCController(MPCControllerConfig(always_trot=True))
-    st, h, _ = _simulate(ctrl, 2.5, planner=TwistReference(0.8, 0.0, 1.0, ramp=0.5), B=2)
-    assert h.min() > 0.22
-    assert (np.linalg.norm(st.base_pos_w[:, :2], axis=1) > 0.8).all()
-    assert (st.base_lin_vel_b[:, 0] > 0.4).all()
-    assert (st.yaw_rate > 0.5).all() and (np.unwrap(st.yaw) > 1.0).all()
+    ref = TwistReference(0.8, 0.0, 1.0, ramp=0.5)
+    sim = Simulation(2, SimConfig(dt=0.005, decimation=1, nthread=1), Randomization.evaluation(), seed=0)
+    st = sim.reset()
+    cm = _commands((0.0, 0.0, 0.0), 2)
+    ctrl.reset(np.arange(2), cm, st)
+    ctrl.set_planner(ref)
+    vx, wz = [], []
+    for _ in range(500):
+        st = sim.step(ctrl.act(st, cm))
+        assert not st.fallen.any() and st.base_pos_w[:, 2].min() > 0.22
+        if st.time[0] > 1.0:
+            vx.append(st.base_lin_vel_b[:, 0].copy())
+            wz.append(st.yaw_rate.copy())
+    goal = ref.sample_horizon(float(st.time[0]), 0.01, 1).pos[0]
+    assert (np.linalg.norm(st.base_pos_w[:, :2] - goal[:2], axis=1) < 0.1).all()
+    assert (np.abs(wrap_to_pi(st.yaw - goal[2] - ctrl.cfg.yaw_preview * 1.0)) < 0.1).all()
+    np.testing.assert_allclose(np.mean(vx, 0), 0.8, rtol=0.1)
+    np.testing.assert_allclose(np.mean(wz, 0), 1.0, rtol=0.1)
 
 
+@pytest.mark.slow
 def test_trots_straight_while_the_body_spins():
     """An omnidirectional base: 1.5 m/s along world +x while the heading turns at 1.5 rad/s. No
-    centripetal force is needed, so the feet must not be thrown sideways: with the foothold's turning
-    term off by √(g/h) (swing.py) the robot fell within 0.5 s of the spin's start."""
-    from smoothturn.geometry import wrap_to_pi
-
+    centripetal force is needed, so the feet must not be thrown sideways (a foothold turning term
+    √(g/h) too large makes the robot fall within 0.5 s of the spin's start)."""
     ctrl = MPCController(MPCControllerConfig(always_trot=True))
     ref = TwistReference(1.5, 0.0, 1.5, ramp=0.75, frame="world")
     st, h, _ = _simulate(ctrl, 3.0, planner=ref)
@@ -342,10 +349,11 @@ def test_trots_straight_while_the_body_spins():
     assert yaw_ref > 4.0 and abs(wrap_to_pi(st.yaw[0] - yaw_ref)) < 0.3
 
 
+@pytest.mark.slow
 def test_base_stays_low_when_accelerating_hard():
     """60cw episode 34 of the eval (floor μ 0.86) accelerates to ~2.7 m/s at 5 m/s². The diamond cone
-    then needs f_z near m g for the push, and with a height weight of 200 the MPC let the base rise to
-    0.41 m (legs near straight) and the robot fell at 1.93 s; with the shipped 500 it stays below 0.37 m."""
+    then needs f_z near m g for the push, and a low height weight lets the base rise toward 0.41 m
+    (legs near straight) and the robot fall; with the shipped weight it stays below 0.375 m."""
     from smoothturn.eval.runner import EpisodeBatch
     from smoothturn.task import Thresholds
     from smoothturn.tracks import load_track
@@ -366,7 +374,7 @@ def test_base_stays_low_when_accelerating_hard():
 def test_cross_track_feedback_acts_across_the_path_only():
     """The velocity reference gains ``gain`` × the offset across the reference velocity: nothing for an
     offset along the path, nothing at rest, all of it for an offset at right angles."""
-    from smoothturn.controllers.mpc.controller import add_cross_track_feedback
+    from smoothturn.controllers.mpc.horizon import add_cross_track_feedback
 
     def fed(v_ref, offset, gain=2.0):
         vel = np.tile([*v_ref, 0.3], (4, 1)).astype(float)
@@ -380,6 +388,7 @@ def test_cross_track_feedback_acts_across_the_path_only():
     assert np.all(fed([2.0, 0.0], [0.0, 0.1])[:, 2] == 0.3)  # the yaw rate is untouched
 
 
+@pytest.mark.slow
 def test_trot_closes_a_sideways_offset():
     """Trotting at 1.5 m/s along a line the robot starts 0.15 m beside: with the shipped cross-track
     feedback the sideways offset after 2 s is under half of what the MPC leaves without it."""
@@ -420,12 +429,13 @@ def test_foothold_turning_term_is_the_pendulum_offset():
 
 def test_configs_from_lists_hash_and_run():
     """Lists (as JSON or TOML give them) for the weights and gains become tuples: the controller caches
-    matrices by config, and an unhashable config once made every act() fall back to the PD stand."""
-    from smoothturn.controllers.mpc import GaitConfig, MPCConfig
+    matrices by config, and an unhashable config would make every act() fall back to the PD stand."""
+    from smoothturn.controllers.mpc import GaitConfig
     from smoothturn.controllers.mpc.swing import SwingConfig
 
     d = MPCControllerConfig()
-    cfg = MPCControllerConfig(mpc=MPCConfig(q_weights=list(d.mpc.q_weights)), gait=GaitConfig(offsets=list(d.gait.offsets)),
+    cfg = MPCControllerConfig(mpc=MPCConfig(q_weights=list(d.mpc.q_weights)),
+                              gait=GaitConfig(offsets=list(d.gait.offsets)),
                               swing=SwingConfig(kp=list(d.swing.kp), kd=list(d.swing.kd)))
     hash(cfg)
     assert cfg == d
@@ -436,14 +446,14 @@ def test_configs_from_lists_hash_and_run():
         MPCConfig(q_weights=[1.0] * 11)
 
 
-def test_batched_commands_equal_single_env_and_unbatched_reference():
-    """Driving the same states: a 3-env batch, three 1-env batched controllers and the Pinocchio +
-    CasADi one-env reference give the same motor commands (to QP solver tolerance)."""
-    tight = MPCControllerConfig(mpc=replace(MPCControllerConfig().mpc, eps_abs=1e-9), always_trot=True)
+@pytest.mark.slow
+def test_batched_commands_equal_single_env_commands():
+    """Driving the same states, a 3-env batch and three 1-env controllers give the same motor commands
+    (to the force grid)."""
+    cfg = MPCControllerConfig(always_trot=True)
     B = 3
-    batch = MPCController(tight)
-    singles = [MPCController(tight) for _ in range(B)]
-    refs = [UnbatchedMPCController(tight) for _ in range(B)]
+    batch = MPCController(cfg)
+    singles = [MPCController(cfg) for _ in range(B)]
     sim = Simulation(B, SimConfig(dt=0.005, decimation=1, nthread=1), Randomization.evaluation(), seed=0)
     st = sim.reset(None, None, seeds=[np.random.SeedSequence([0, e]) for e in range(B)])
     cm = _commands((0.0, 0.0, 0.0), B)
@@ -451,21 +461,58 @@ def test_batched_commands_equal_single_env_and_unbatched_reference():
     batch.reset(np.arange(B), cm, st)
     batch.set_planner(twist)
     for e in range(B):
-        for c in (singles[e], refs[e]):
-            c.reset(np.array([0]), cm.select([e]), st.select([e]))
-            c.set_planner(twist)
-    worst = 0.0
+        singles[e].reset(np.array([0]), cm.select([e]), st.select([e]))
+        singles[e].set_planner(twist)
     for n in range(120):  # 0.6 s: stand-up, first trot steps, several MPC solves
         cmd = batch.act(st, cm)
         for e in range(B):
-            for c in (singles[e], refs[e]):
-                ce = c.act(st.select([e]), cm.select([e]))
-                np.testing.assert_allclose(ce.tau[0], cmd.tau[e], atol=2e-3, err_msg=f"{type(c).__name__} step {n}")
-                np.testing.assert_allclose(ce.dq[0], cmd.dq[e], atol=2e-3)
-                np.testing.assert_array_equal(ce.kd[0], cmd.kd[e])
-                worst = max(worst, float(np.abs(ce.tau[0] - cmd.tau[e]).max()))
+            ce = singles[e].act(st.select([e]), cm.select([e]))
+            np.testing.assert_allclose(ce.tau[0], cmd.tau[e], atol=2e-3, err_msg=f"env {e} step {n}")
+            np.testing.assert_allclose(ce.dq[0], cmd.dq[e], atol=2e-3)
+            np.testing.assert_array_equal(ce.kd[0], cmd.kd[e])
         st = sim.step(cmd)
     assert batch.counters["mpc_solves"].min() >= 20 and not batch.gait.stance().all()
+
+
+class _Twin(Controller):
+    """Runs the default MPC and one with ``qp_builder="casadi"`` on the same states, records the
+    largest difference of their commands, and returns the default's."""
+
+    name, control_dt, batched, n_lookahead = "twin", 0.005, True, 1
+
+    def __init__(self):
+        self.condensed = MPCController()
+        self.casadi = MPCController(replace(MPCControllerConfig(), mpc=replace(MPCConfig(), qp_builder="casadi")))
+        self.steps, self.worst = 0, 0.0
+
+    def reset(self, env_ids, commands, state):
+        self.condensed.reset(env_ids, commands, state)
+        self.casadi.reset(env_ids, commands, state)
+
+    def act(self, state, commands):
+        a, b = self.condensed.act(state, commands), self.casadi.act(state, commands)
+        for f in ("q", "dq", "kp", "kd", "tau"):
+            self.worst = max(self.worst, float(np.abs(getattr(a, f) - getattr(b, f)).max()))
+        self.steps += 1
+        return a
+
+
+@pytest.mark.slow
+def test_casadi_builder_gives_the_commands_of_the_default_over_an_episode():
+    """Two 90ccw evaluation episodes (planner, goal switches, trot, replans) with both QP builders fed
+    the same states: every command agrees to 1e-3 (N·m, rad/s) at every one of the ~900 control steps
+    (both solve QPs whose (H, g) agree to ~1e-12 and round the forces to 1 mN)."""
+    from smoothturn.eval.runner import EpisodeBatch
+    from smoothturn.task import Thresholds
+    from smoothturn.tracks import load_track
+
+    twin = _Twin()
+    batch = EpisodeBatch(twin, load_track("90ccw"), Thresholds.parse("0.2,30,0.5,60"), [0, 1], 0, 6.0)
+    batch.run()
+    assert [r["outcome"] for r in batch.records()] == ["success", "success"]
+    assert twin.steps > 800 and twin.casadi.counters["mpc_solves"].min() > 150
+    assert twin.casadi.mpc.qp_function is not None and twin.condensed.mpc.qp_function is None
+    assert twin.worst < 1e-3, twin.worst
 
 
 def test_bad_env_leaves_the_others_unchanged():
@@ -509,8 +556,9 @@ def _episodes(ctrl, track, thresholds, n=2):
     return batch.records()
 
 
+@pytest.mark.slow
 def test_stop_and_go_stands_still_so_the_stop_switch_fires():
-    """Issue #11: with the direct switch off (ε = 0), only |v| < 0.1 m/s, |ω| < 0.1 rad/s within
+    """With the direct switch off (ε = 0), only |v| < 0.1 m/s, |ω| < 0.1 rad/s within
     (0.5 m, 60°) reaches a goal: mpc-stop must hold the goal, stand and settle, twice."""
     from smoothturn.task import Thresholds
     from smoothturn.tracks import Track
@@ -521,12 +569,14 @@ def test_stop_and_go_stands_still_so_the_stop_switch_fires():
     assert all(r["events"]["qp_failures"] == 0 for r in recs)
 
 
+@pytest.mark.slow
 def test_u_turn_with_a_lateral_step_and_short_legs():
-    """Issue #11: a 180° heading change with a 0.6 m lateral step (fell in 8 of 8 episodes before),
-    then a 0.5 m leg turning back by 150°: no fall, all goals reached."""
+    """A 180° heading change with a 0.6 m lateral step, then a 0.5 m leg turning back by 150°: no fall,
+    all goals reached."""
     from smoothturn.task import Thresholds
     from smoothturn.tracks import Track
 
     goals = np.array([[1.5, 0.0, 0.0], [1.5, 0.6, np.pi], [1.0, 0.6, np.radians(30.0)]])
-    recs = _episodes(MPCController(), Track("u-turn", goals, time_limit=12.0), Thresholds(0.2, np.pi / 6, 0.5, np.pi / 3))
+    track = Track("u-turn", goals, time_limit=12.0)
+    recs = _episodes(MPCController(), track, Thresholds(0.2, np.pi / 6, 0.5, np.pi / 3))
     assert [r["outcome"] for r in recs] == ["success", "success"]
