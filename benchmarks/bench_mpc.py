@@ -4,40 +4,39 @@
     python benchmarks/bench_mpc.py                # speed, turn, timings (~1 min)
     python benchmarks/bench_mpc.py --tracks 32    # + SR on the four paper tracks
     python benchmarks/bench_mpc.py --straight 4   # + a 20 m straight track through the eval
-    python benchmarks/bench_mpc.py --variant '{"v_max": 2.0}' --eval-track 60cw --eval-episodes 8
-                                                  # a config variant through the eval (issue #11)
-    python benchmarks/bench_mpc.py --plan-bounds  # planned track durations under wider limits (issue #11)
-    python benchmarks/bench_mpc.py --spin         # trot straight while the body yaws: the foothold fix (~30 s)
-    python benchmarks/bench_mpc.py --falls        # the grid episodes that fell at 98a9a09, with and without the fixes (~50 s)
+    python benchmarks/bench_mpc.py --variant '{"planner": {"limits": {"v_max": 2.0}}}' --eval-track 60cw
+                                                  # a config variant through the eval
+    python benchmarks/bench_mpc.py --plan-bounds  # planned track durations under wider limits
+    python benchmarks/bench_mpc.py --spin         # trot straight while the body yaws: falls on 8 floors (~30 s)
+    python benchmarks/bench_mpc.py --falls        # the hardest grid episodes: outcome and peak height (~50 s)
     python benchmarks/bench_mpc.py --cross-track 16   # (0.1 m, 5°) on the paper tracks, cross-track feedback on/off
 
-``--variant JSON``: ``MPCControllerConfig`` fields to override (``"mpc"``/``"gait"``/``"swing"``: dicts of
-``MPCConfig``/``GaitConfig``/``SwingConfig`` fields), evaluated in this process with ``evaluate`` (one core) on
+``--variant JSON``: ``MPCControllerConfig`` fields to override (``"mpc"``/``"gait"``/``"swing"``/``"planner"``:
+dicts of ``MPCConfig``/``GaitConfig``/``SwingConfig``/``PlannerConfig`` fields, the planner's ``"limits"`` a dict
+of ``PlannerLimits`` fields), evaluated in this process with ``evaluate`` (one core) on
 ``--eval-track`` (repeatable; default the paper tracks) at ``--eval-threshold`` (default
 0.2,30,0.5,60), ``--eval-episodes`` per cell (seed 0, each track's default time limit);
 ``--stop`` for the stop-and-go planner. Prints SR / FR / mean time per cell and over all cells
 (the variant tables of docs/benchmarks.md).
 
 ``--plan-bounds``: the planner alone (no simulation): the duration of the reference that ``mpc``'s planner
-plans from rest through each paper track, with the shipped limits and with wider ones (speed, acceleration,
-yaw rate, the speed × yaw-rate bound C and the corner-speed scale raised together), beside issue #11's
-5.5-s bar. The evaluation's time is the plan's minus the early credit of the direct switch (the shipped
-plans are 0.3–0.8 s longer than the measured means at (0.2 m, 30°)(0.5 m, 60°)), so a limit set whose plan
-is well above the bar cannot meet it however well the robot tracks it.
+plans from rest through each paper track, with the shipped limits and with other ones (speed, acceleration,
+yaw rate, the speed × yaw-rate bound C and the corner-speed scale changed together), beside a 5.5-s bar.
+The evaluation's time is the plan's minus the early credit of the direct switch (the shipped plans are 0.3–0.8
+s longer than the measured means at (0.2 m, 30°)(0.5 m, 60°)), so a limit set whose plan is well above the bar
+cannot meet it however well the robot tracks it.
 
 ``--spin``: the shipped MPC on world-frame constant-velocity references (``TwistReference(frame="world")``:
 the base goes straight while the heading turns, so no centripetal force is needed), 3.5 s, eight envs at once on
 floors of μ 0.60, 0.62, 0.65, 0.70, 0.75, 0.80, 0.90, 1.0 (no other randomization), for several (speed, yaw rate)
-pairs; falls out of eight, with the foothold's turning term as shipped (½ (h/g) v × ω) and, in the same run, as it
-read before 2026-12-18 (½ √(h/g) v × ω, patched in for the reference), all else shipped.
+pairs: falls out of eight, for the shipped configuration and, in the same run, for ``swing.yaw_stance_fraction``
+0 (footholds turned to touch-down only) and ``--variant JSON`` if given.
 
-``--falls``: the six episode runs that fell in the 64-episode grid at 98a9a09 (``smoothturn eval --controller mpc
---controller mpc-stop --episodes 64 --seed 0``: 9 falls counted per cell; an episode falls in both cells of the
-two (0.2 m, 30°) settings when the stop thresholds do not matter), each run in the same process with the shipped
-MPC, with the two changes since undone (height weight ``q_weights`` z 200 instead of 500 and ``cross_track_gain``
-0: the MPC of 98a9a09), with the height weight alone (40d0e16), with the cross-track feedback alone, and with
-``--variant JSON`` if given: outcome, time and the base's peak height (reference 0.30 m). Every one of those falls
-came after the base had risen to ~0.40 m.
+``--falls``: six hard episodes of the 64-episode grid (``smoothturn eval --controller mpc --controller mpc-stop
+--episodes 64 --seed 0``: sharp corners at 5 m/s² on low-friction floors), each run in the same process with the
+shipped MPC, with a height weight (``q_weights`` z) of 200 instead of 500, without cross-track feedback
+(``cross_track_gain`` 0), with both, and with ``--variant JSON`` if given: outcome, time and the base's peak height
+(reference 0.30 m). With the lower height weight the base rises toward 0.40 m (legs near straight) before it falls.
 
 ``--cross-track N``: the four paper tracks at (0.1 m, 5°)(0.5 m, 60°), N episodes per track (seed 0), with the
 shipped ``cross_track_gain`` and, in the same run, with 0 (no cross-track feedback; all else shipped): SR, FR, mean
@@ -46,9 +45,9 @@ time and the episodes in which a goal was missed (the planner's ``missed_goals``
 
 ``--batch``: the batched ``mpc`` at B = 1, 16, 64, 256 envs (one ``EpisodeBatch`` of 60cw episodes,
 ``--batch-seconds`` simulated seconds, one core: one physics thread, one QP thread, as in the
-evaluation's worker processes), beside the one-env :class:`UnbatchedMPCController` at B = 1 (one
-core, as the evaluation ran it per worker process) and the shipped SmoothTurn policy on the same
-envs; wall seconds per simulated env-second, and the ratios to the unbatched MPC and to the
+evaluation's worker processes), beside the same MPC with its QPs built by their CasADi definition
+(``MPCConfig.qp_builder = "casadi"``, one call per env) at B = 1 and 16 and the shipped SmoothTurn policy on
+the same envs; wall seconds per simulated env-second, and the ratios to the CasADi builder and to the
 policy, all measured in this run. It also times the two parallel QP paths (``threads``:
 ``solve_no_gil`` on a thread pool; ``batchqp``: ``BatchQP`` + ``solve_in_parallel``) at B = 64
 with all cores in one process.
@@ -60,8 +59,8 @@ a shared machine; wall-clock figures are printed beside them.
 * straight trot: constant-twist reference at ``--speed`` m/s (1 s ramp), 11 s; the figure is the
   lowest 1-s-window mean forward speed over the last 10 s, and whether it fell.
 * turn in place: yaw-rate reference ``--yaw-rate`` rad/s for 5 s; mean yaw rate of the last 3 s.
-* QP: proxsuite solve time (thread CPU time) of every MPC step in both runs: median and p99,
-  plus the CasADi matrix evaluation time.
+* QP: proxsuite solve time (wall, one thread) of every MPC step in both runs: median and p99,
+  plus the numpy condensing time.
 * straight track (``--straight N``): the registered ``mpc`` (ruckig planner) on a one-goal 20 m
   straight track through the evaluation runner (``run_cell``, 20 s limit, N episodes): the
   longest stretch over which every 1-s window mean forward speed is >= 1.5 m/s.
@@ -74,12 +73,14 @@ import argparse
 import json
 import math
 import time
+from dataclasses import replace
 
 import numpy as np
 
 from smoothturn.controllers.base import Commands
-from smoothturn.controllers.mpc import MPCController, MPCControllerConfig
+from smoothturn.controllers.mpc import MPCConfig, MPCController, MPCControllerConfig, mpc_planner_config
 from smoothturn.controllers.mpc.reference import TwistReference
+from smoothturn.planners import PlannerConfig, PlannerLimits
 from smoothturn.sim import SimConfig, Simulation
 
 
@@ -113,27 +114,12 @@ SPIN_CASES = ((1.0, 1.0), (1.5, 1.0), (1.5, 1.5), (2.0, 1.0), (2.0, 1.5), (1.0, 
 SPIN_FRICTIONS = (0.6, 0.62, 0.65, 0.7, 0.75, 0.8, 0.9, 1.0)
 
 
-def _prefix_foothold(nominal_b, base_pos_w, yaw, v_w, v_des_w, yaw_rate_des, t_td, t_stance, height, cfg,
-                     ground_z=0.0):
-    """The shipped foothold with the turning term as it read before 2026-12-18, ½ √(h/g) v × ω instead of
-    ½ (h/g) v × ω (the difference added after the shipped ``max_reach`` clip), for --spin's reference."""
-    from smoothturn.controllers.mpc.swing import GRAVITY, raibert_foothold
-
-    out = raibert_foothold(nominal_b, base_pos_w, yaw, v_w, v_des_w, yaw_rate_des, t_td, t_stance, height, cfg,
-                           ground_z)
-    v = np.asarray(v_w, dtype=float)[..., :2]
-    k = 0.5 * (np.sqrt(height / GRAVITY) - height / GRAVITY) * np.asarray(yaw_rate_des, dtype=float)
-    out[..., :2] += np.stack([v[..., 1] * k, -v[..., 0] * k], -1)
-    return out
-
-
-def run_spin(v: float, w: float, prefix: bool, seconds: float = 3.5) -> int:
+def run_spin(v: float, w: float, cfg: MPCControllerConfig, seconds: float = 3.5) -> int:
     """Falls of len(SPIN_FRICTIONS) envs on a world-frame straight line at ``v`` m/s, the body yawing at ``w`` rad/s."""
-    from smoothturn.controllers.mpc import controller as mpc_controller
     from smoothturn.sim import Randomization
 
     B = len(SPIN_FRICTIONS)
-    ctrl = MPCController(MPCControllerConfig(always_trot=True))
+    ctrl = MPCController(replace(cfg, always_trot=True))
     sim = Simulation(B, SimConfig(dt=0.005, decimation=1, nthread=1), Randomization(), seed=0)
     st = sim.reset()
     for i, f in enumerate(SPIN_FRICTIONS):
@@ -142,27 +128,26 @@ def run_spin(v: float, w: float, prefix: bool, seconds: float = 3.5) -> int:
     cm = Commands(g, g, np.ones(B, int), np.zeros(B, int), np.full(B, 99.0), np.full(B, 99.0))
     ctrl.reset(None, cm, st)
     ctrl.set_planner(TwistReference(v, 0.0, w, ramp=0.75, frame="world"))
-    shipped = mpc_controller.raibert_foothold
     fell = np.zeros(B, dtype=bool)
-    try:
-        if prefix:
-            mpc_controller.raibert_foothold = _prefix_foothold
-        for _ in range(int(round(seconds / ctrl.control_dt))):
-            st = sim.step(ctrl.act(st, cm))
-            fell |= st.fallen
-    finally:
-        mpc_controller.raibert_foothold = shipped
+    for _ in range(int(round(seconds / ctrl.control_dt))):
+        st = sim.step(ctrl.act(st, cm))
+        fell |= st.fallen
     return int(fell.sum())
 
 
-def bench_spin() -> dict:
+def bench_spin(variant: dict | None = None) -> dict:
+    shipped = MPCControllerConfig()
+    configs = [("shipped", shipped),
+               ("yaw_stance_fraction 0", replace(shipped, swing=replace(shipped.swing, yaw_stance_fraction=0.0)))]
+    if variant is not None:
+        configs.append(("--variant", variant_config(variant)))
     out = {}
     print(f"straight line, body yawing (world-frame twist, 3.5 s, {len(SPIN_FRICTIONS)} floors μ 0.6–1.0): falls")
     for v, w in SPIN_CASES:
-        fixed, before = run_spin(v, w, False), run_spin(v, w, True)
-        out[f"{v}_{w}"] = dict(speed=v, yaw_rate=w, falls=fixed, falls_prefix_term=before)
-        print(f"  {v:.1f} m/s, {w:.1f} rad/s (v·ω {v * w:.2f}): shipped term {fixed} / {len(SPIN_FRICTIONS)}; "
-              f"pre-2026-12-18 term ½ √(h/g) v×ω: {before} / {len(SPIN_FRICTIONS)}")
+        falls = {label: run_spin(v, w, cfg) for label, cfg in configs}
+        out[f"{v}_{w}"] = dict(speed=v, yaw_rate=w, falls=falls)
+        print(f"  {v:.1f} m/s, {w:.1f} rad/s (v·ω {v * w:.2f}): "
+              + "; ".join(f"{label} {n} / {len(SPIN_FRICTIONS)}" for label, n in falls.items()))
     return out
 
 
@@ -187,45 +172,44 @@ def bench_batch(seconds: float, sizes=(1, 16, 64, 256)) -> dict:
     import os
 
     from smoothturn.controllers import make
-    from smoothturn.controllers.mpc import UnbatchedMPCController
 
     cores = os.cpu_count() or 1
     os.environ["SMOOTHTURN_THREADS"] = "1"  # one core, as in the evaluation's worker processes
-    out = {"seconds": seconds, "cores": cores, "mpc": {}, "smoothturn": {}}
-    w_u, c_u, f_u, _ = cost_per_env_second(UnbatchedMPCController, 1, seconds, 1)
-    out["unbatched_mpc_B1"] = dict(wall=w_u, cpu=c_u, falls=f_u)
-    print(f"unbatched MPC, B = 1 (one core): {w_u:.4f} wall s / env-s ({c_u:.4f} CPU), falls {f_u}")
+    out: dict = {"seconds": seconds, "cores": cores, "mpc": {}, "mpc_casadi": {}, "smoothturn": {}}
+    casadi = MPCControllerConfig(mpc=MPCConfig(qp_builder="casadi"))
     for B in sizes:
         w, c, f, _ = cost_per_env_second(lambda: make("mpc"), B, seconds, 1)
         ws, cs, fs, _ = cost_per_env_second(lambda: make("smoothturn"), B, seconds, 1)
         out["mpc"][B] = dict(wall=w, cpu=c, falls=f)
         out["smoothturn"][B] = dict(wall=ws, cpu=cs, falls=fs)
-        print(f"B = {B:3d}, one core: batched MPC {w:.4f} wall s / env-s ({c:.4f} CPU; speed-up over the "
-              f"unbatched MPC at B = 1: {w_u / w:4.1f}x), SmoothTurn {ws:.4f} (MPC / SmoothTurn: {w / ws:4.1f}x); "
-              f"falls {f} / {fs}")
+        line = f"B = {B:3d}, one core: MPC {w:.4f} wall s / env-s ({c:.4f} CPU), SmoothTurn {ws:.4f} " \
+               f"(MPC / SmoothTurn: {w / ws:4.1f}x); falls {f} / {fs}"
+        if B <= 16:
+            wc, cc, fc, _ = cost_per_env_second(lambda: MPCController(casadi), B, seconds, 1)
+            out["mpc_casadi"][B] = dict(wall=wc, cpu=cc, falls=fc)
+            line += f"; CasADi QP builder {wc:.4f} ({wc / w:4.1f}x the numpy condensing), falls {fc}"
+        print(line)
     del os.environ["SMOOTHTURN_THREADS"]
-    from smoothturn.controllers.mpc import MPCController, MPCControllerConfig
     for backend in ("threads", "batchqp"):  # the two parallel QP paths, all cores in one process
-        w, c, f, ctrl = cost_per_env_second(
-            lambda: MPCController(MPCControllerConfig(qp_backend=backend, qp_threads=0)), 64, seconds, cores)
+        cfg = MPCControllerConfig(qp_backend=backend, qp_threads=0)
+        w, c, f, ctrl = cost_per_env_second(lambda cfg=cfg: MPCController(cfg), 64, seconds, cores)
         qp = float(np.sum(ctrl.mpc.solve_times))
-        out[f"qp_{backend}_B64"] = dict(wall=w, qp_wall_s=qp, ticks=len(ctrl.mpc.solve_times))
-        print(f"QP path {backend:8s}, B = 64: {w:.4f} wall s / env-s; QP solving {1e3 * qp / len(ctrl.mpc.solve_times):.1f} ms "
+        ticks = len(ctrl.mpc.solve_times)
+        out[f"qp_{backend}_B64"] = dict(wall=w, qp_wall_s=qp, ticks=ticks)
+        print(f"QP path {backend:8s}, B = 64: {w:.4f} wall s / env-s; QP solving {1e3 * qp / ticks:.1f} ms "
               f"per MPC tick (all 64 envs)")
     return out
 
 
 def variant_config(overrides: dict) -> MPCControllerConfig:
-    """The shipped ``MPCControllerConfig`` with ``overrides`` (``"mpc"``/``"gait"``/``"swing"``: dicts of fields)."""
-    from dataclasses import replace
-
-    from smoothturn.controllers.mpc import GaitConfig, MPCConfig
-    from smoothturn.controllers.mpc.swing import SwingConfig
-
+    """The shipped ``MPCControllerConfig`` with ``overrides`` (``"mpc"``/``"gait"``/``"swing"``/``"planner"``: dicts
+    of fields; ``"planner"`` may hold ``"limits"``, a dict of ``PlannerLimits`` fields)."""
+    shipped = MPCControllerConfig()
     ov = dict(overrides)
-    mpc_ov, gait_ov, swing_ov = ov.pop("mpc", {}), ov.pop("gait", {}), ov.pop("swing", {})
-    return MPCControllerConfig(**ov, mpc=replace(MPCConfig(), **mpc_ov), gait=replace(GaitConfig(), **gait_ov),
-                               swing=replace(SwingConfig(), **swing_ov))
+    nested = {name: replace(getattr(shipped, name), **ov.pop(name, {})) for name in ("mpc", "gait", "swing")}
+    planner_ov = dict(ov.pop("planner", {}))
+    limits = replace(shipped.planner.limits, **planner_ov.pop("limits", {}))
+    return replace(shipped, **ov, **nested, planner=replace(shipped.planner, limits=limits, **planner_ov))
 
 
 def bench_variant(overrides: dict, tracks, threshold: str, episodes: int, stop: bool) -> dict:
@@ -252,8 +236,6 @@ def bench_variant(overrides: dict, tracks, threshold: str, episodes: int, stop: 
 
 def bench_cross_track(episodes: int) -> dict:
     """(0.1 m, 5°) on the paper tracks with the shipped cross-track gain and with none (see the docstring)."""
-    from dataclasses import replace
-
     from smoothturn.eval.runner import evaluate
     from smoothturn.tracks import PAPER_TRACKS
 
@@ -271,45 +253,46 @@ def bench_cross_track(episodes: int) -> dict:
             rows.append({"track": r["track"], "sr": 100 * r["success_rate"], "fr": 100 * r["fall_rate"],
                          "time": r["time_mean"], "episodes_with_a_miss": missed, "episodes": r["episodes"]})
             t = r["time_mean"]
-            print(f"{label:32s} {r['track']:10s} SR {100 * r['success_rate']:5.1f} %  FR {100 * r['fall_rate']:4.1f} %  "
-                  f"time {'—' if t is None else f'{t:.2f} s'}  missed a goal in {missed} of {r['episodes']}")
+            print(f"{label:32s} {r['track']:10s} SR {100 * r['success_rate']:5.1f} %  "
+                  f"FR {100 * r['fall_rate']:4.1f} %  time {'—' if t is None else f'{t:.2f} s'}  "
+                  f"missed a goal in {missed} of {r['episodes']}")
         print(f"{label}: {time.time() - t0:.0f} s wall")
         out[label] = rows
     return out
 
 
-#: (controller, track, episode, thresholds) of every fall in the 64-episode grid at 98a9a09 (``--falls``)
-GRID_FALLS = (("mpc", "60cw", 34, "0.2,30,0.5,60"), ("mpc", "150zigzag", 28, "0.1,5,0.5,60"),
-              ("mpc-stop", "120zigzag", 10, "0.1,5,0.5,60"), ("mpc-stop", "150zigzag", 15, "0.2,30,0.5,60"),
-              ("mpc-stop", "150zigzag", 39, "0.2,30,0.5,60"), ("mpc-stop", "90ccw", 59, "0.1,5,0.5,60"))
+#: (controller, track, episode, thresholds) of hard grid episodes for ``--falls``: sharp corners at full
+#: acceleration on low-friction floors, where a lower height weight lets the base rise and the robot fall
+HARD_EPISODES = (("mpc", "60cw", 34, "0.2,30,0.5,60"), ("mpc", "150zigzag", 28, "0.1,5,0.5,60"),
+                 ("mpc-stop", "120zigzag", 10, "0.1,5,0.5,60"), ("mpc-stop", "150zigzag", 15, "0.2,30,0.5,60"),
+                 ("mpc-stop", "150zigzag", 39, "0.2,30,0.5,60"), ("mpc-stop", "90ccw", 59, "0.1,5,0.5,60"))
 
 
 def bench_falls(variant: dict | None = None) -> dict:
-    """The 98a9a09 grid's falling episodes with and without the fixes since, and ``variant`` (see the docstring)."""
-    from dataclasses import replace
-
+    """:data:`HARD_EPISODES` with the shipped MPC, three config variants and ``variant`` (module docstring)."""
     from smoothturn.eval.runner import EpisodeBatch
     from smoothturn.task import Thresholds
     from smoothturn.tracks import load_track
 
     shipped = MPCControllerConfig()
-    q_old = list(shipped.mpc.q_weights)
-    q_old[5] = 200.0
-    z200 = replace(shipped, mpc=replace(shipped.mpc, q_weights=q_old))
-    configs = [("shipped", shipped), ("98a9a09: z 200, no cross-track", replace(z200, cross_track_gain=0.0)),
-               ("40d0e16: z 500, no cross-track", replace(shipped, cross_track_gain=0.0)), ("z 200, cross-track", z200)]
+    q_low = list(shipped.mpc.q_weights)
+    q_low[5] = 200.0
+    z200 = replace(shipped, mpc=replace(shipped.mpc, q_weights=q_low))
+    configs = [("shipped", shipped), ("height weight 200", z200),
+               ("no cross-track feedback", replace(shipped, cross_track_gain=0.0)),
+               ("height weight 200, no cross-track", replace(z200, cross_track_gain=0.0))]
     if variant is not None:
         configs.append(("--variant", variant_config(variant)))
     rows = []
     print(f"{'episode':40s}" + "".join(f"{label:>36s}" for label, _ in configs))
-    for name, track, ep, th in GRID_FALLS:
+    for name, track, ep, th in HARD_EPISODES:
         line = f"{name} {track} #{ep} ({th})".ljust(40)
-        row = {"controller": name, "track": track, "episode": ep, "thresholds": th}
+        row: dict = {"controller": name, "track": track, "episode": ep, "thresholds": th}
         for label, cfg in configs:
             b = EpisodeBatch(MPCController(cfg, stop_and_go=name == "mpc-stop"), load_track(track),
                              Thresholds.parse(th), [ep], 0, 10.0)
             peak = [0.0]
-            b.run(lambda bb: peak.__setitem__(0, max(peak[0], float(bb.state.base_pos_w[0, 2]))))
+            b.run(lambda bb, peak=peak: peak.__setitem__(0, max(peak[0], float(bb.state.base_pos_w[0, 2]))))
             r = b.records()[0]
             row[label] = {"outcome": r["outcome"], "time": r["time"], "peak_height": peak[0]}
             line += f"{r['outcome']:>16s} {r['time']:5.2f} s, peak {peak[0]:.3f} m"
@@ -321,33 +304,35 @@ def bench_falls(variant: dict | None = None) -> dict:
     return {"rows": rows}
 
 
-#: limit sets of ``--plan-bounds``: (label, MPCControllerConfig overrides)
+#: limit sets of ``--plan-bounds``: (label, speed, acceleration, yaw rate, yaw acceleration, speed × yaw-rate
+#: bound C, corner-speed scale); jerks are 6× the accelerations, as in the shipped planner
 PLAN_BOUND_VARIANTS = (
-    ("shipped", {}),
-    ("no speed × yaw-rate bound", {"turn_speed_product": math.inf}),
-    ("v 2.0, a 3, yaw 3 / 8, C 3, corners 2.0", {"v_max": 2.0, "a_max": 3.0, "corner_v_max": 2.0,
-                                                 "turn_speed_product": 3.0, "yaw_rate_max": 3.0, "yaw_acc_max": 8.0}),
-    ("v 2.5, a 4, yaw 3 / 12, no C, corners 2.5", {"v_max": 2.5, "a_max": 4.0, "corner_v_max": 2.5,
-                                                   "turn_speed_product": math.inf, "yaw_rate_max": 3.0,
-                                                   "yaw_acc_max": 12.0}),
-    ("v 3.0, a 5, yaw 4 / 16, no C, corners 3.0", {"v_max": 3.0, "a_max": 5.0, "corner_v_max": 3.0,
-                                                   "turn_speed_product": math.inf, "yaw_rate_max": 4.0,
-                                                   "yaw_acc_max": 16.0}),
+    ("shipped", None),
+    ("v 2.0, a 3, yaw 3 / 8, C 3, corners 2.0", (2.0, 3.0, 3.0, 8.0, 3.0, 2.0)),
+    ("v 2.5, a 4, yaw 3 / 12, no C, corners 2.5", (2.5, 4.0, 3.0, 12.0, math.inf, 2.5)),
+    ("v 3.0, a 5, yaw 4 / 16, no C, corners 3.0", (3.0, 5.0, 4.0, 16.0, math.inf, 3.0)),
 )
+
+
+def planner_variant(limits) -> PlannerConfig:
+    """The shipped MPC planner with the limits of a :data:`PLAN_BOUND_VARIANTS` row (None: as shipped)."""
+    pc = mpc_planner_config()
+    if limits is None:
+        return pc
+    v, a, w, dw, c, corner = limits
+    lim = PlannerLimits(v_max=v, a_max=a, j_max=6 * a, yaw_rate_max=w, yaw_acc_max=dw, yaw_jerk_max=6 * dw)
+    return replace(pc, limits=lim, turn_speed_product=c, corner_speed_max=corner)
 
 
 def bench_plan_bounds(bar: float = 5.5) -> dict:
     """Planned durations [s] per paper track for each of :data:`PLAN_BOUND_VARIANTS` (module docstring)."""
-    from dataclasses import replace
-
-    from smoothturn.controllers.mpc.controller import make_planner
-    from smoothturn.planners.ruckig_planner import plan_through_goals
+    from smoothturn.planners import plan_through_goals
     from smoothturn.tracks import PAPER_TRACKS, paper_track
 
     out = {}
-    print(f"planned duration from rest [s], {' / '.join(PAPER_TRACKS)} (issue #11's bar: {bar} s measured)")
-    for label, over in PLAN_BOUND_VARIANTS:
-        pc = make_planner(replace(MPCControllerConfig(), **over)).config
+    print(f"planned duration from rest [s], {' / '.join(PAPER_TRACKS)} (bar: {bar} s measured)")
+    for label, limits in PLAN_BOUND_VARIANTS:
+        pc = planner_variant(limits)
         times = []
         for name in PAPER_TRACKS:
             tr = paper_track(name)
@@ -374,11 +359,10 @@ def main(argv=None) -> int:
     ap.add_argument("--stop", action="store_true", help="--variant with the stop-and-go planner (mpc-stop)")
     ap.add_argument("--plan-bounds", action="store_true", help="planned paper-track durations under wider "
                     "limits (and nothing else); see the module docstring")
-    ap.add_argument("--spin", action="store_true", help="trot straight while the body yaws, shipped foothold "
-                    "against the pre-fix one (and nothing else); see the module docstring")
-    ap.add_argument("--falls", action="store_true", help="the grid's falling episodes at 98a9a09, with and without "
-                    "the height weight and the cross-track feedback (and --variant, if given; nothing else); see the "
-                    "module docstring")
+    ap.add_argument("--spin", action="store_true", help="trot straight while the body yaws: falls on eight floors, "
+                    "shipped and config variants (and --variant, if given; nothing else); see the module docstring")
+    ap.add_argument("--falls", action="store_true", help="hard grid episodes with the shipped MPC and config variants "
+                    "(and --variant, if given; nothing else); see the module docstring")
     ap.add_argument("--cross-track", type=int, default=0, metavar="N", help="(0.1 m, 5°) on the paper tracks with "
                     "and without cross-track feedback, N episodes per track (and nothing else); see the docstring")
     args = ap.parse_args(argv)
@@ -394,7 +378,7 @@ def main(argv=None) -> int:
             print(json.dumps(out))
         return 0
     if args.spin:
-        out["spin"] = bench_spin()
+        out["spin"] = bench_spin(json.loads(args.variant) if args.variant is not None else None)
         if args.json:
             print(json.dumps(out))
         return 0
@@ -432,19 +416,18 @@ def main(argv=None) -> int:
     print(f"turn in place, ref {args.yaw_rate} rad/s: {'FELL' if fell2 else 'up'}; "
           f"mean yaw rate (last 3 s) {out['turn']['mean_yaw_rate_last3']:.2f} rad/s")
 
-    qp = qpw = np.array(c1.mpc.solve_times + c2.mpc.solve_times) * 1e3  # B = 1: one QP per tick, this thread
-    build = build_cpu = np.array(c1.mpc.build_times + c2.mpc.build_times) * 1e3
+    qp = np.array(c1.mpc.solve_times + c2.mpc.solve_times) * 1e3  # B = 1: one QP per tick, this thread
+    build = np.array(c1.mpc.build_times + c2.mpc.build_times) * 1e3
     sim_s = float(t[-1] + t2[-1])
     cpu = cpu1 + cpu2
     out["qp"] = dict(n=int(qp.size), median_ms=float(np.median(qp)), p99_ms=float(np.percentile(qp, 99)),
-                     wall_median_ms=float(np.median(qpw)), wall_p99_ms=float(np.percentile(qpw, 99)),
-                     build_median_ms=float(np.median(build)), build_cpu_median_ms=float(np.median(build_cpu)),
+                     build_median_ms=float(np.median(build)),
                      failures=int(c1.mpc.fail_count.sum() + c2.mpc.fail_count.sum()))
     out["cost"] = dict(cpu_s_per_sim_s=cpu / sim_s, realtime_factor_cpu=sim_s / cpu,
                        realtime_factor_wall=sim_s / (wall1 + wall2))
-    print(f"QP (proxsuite dense, stance forces only: 3 per stance foot-step, 4 pyramid rows + 1 normal-force row each; wall, one thread): median {out['qp']['median_ms']:.3f} ms, "
-          f"p99 {out['qp']['p99_ms']:.3f} ms over {qp.size} solves (wall median {out['qp']['wall_median_ms']:.3f}, "
-          f"p99 {out['qp']['wall_p99_ms']:.3f}); numpy condensing {out['qp']['build_cpu_median_ms']:.3f} ms CPU ({out['qp']['build_median_ms']:.3f} wall); "
+    print("QP (proxsuite dense, stance forces only: 3 per stance foot-step, 4 pyramid rows + 1 normal-force row "
+          f"each; wall, one thread): median {out['qp']['median_ms']:.3f} ms, p99 {out['qp']['p99_ms']:.3f} ms over "
+          f"{qp.size} solves; numpy condensing {out['qp']['build_median_ms']:.3f} ms; "
           f"fallbacks {out['qp']['failures']}")
     print(f"controller + simulation: {out['cost']['cpu_s_per_sim_s']:.3f} CPU s per simulated s "
           f"= {out['cost']['realtime_factor_cpu']:.2f}x real time (wall: {out['cost']['realtime_factor_wall']:.2f}x)")
@@ -457,7 +440,8 @@ def main(argv=None) -> int:
         out["tracks"] = {}
         for name in ("60cw", "90ccw", "120zigzag", "150zigzag"):
             r = run_cell("mpc", paper_track(name), th, args.tracks, seed=0).row
-            out["tracks"][name] = {k: r[k] for k in ("success_rate", "fall_rate", "time_mean", "time_std", "mean_speed")}
+            keys = ("success_rate", "fall_rate", "time_mean", "time_std", "mean_speed")
+            out["tracks"][name] = {k: r[k] for k in keys}
             print(f"track {name} (0.2, 30°)(0.5, 60°), {args.tracks} episodes: SR {100 * r['success_rate']:.1f} %, "
                   f"FR {100 * r['fall_rate']:.1f} %, time {r['time_mean']} ± {r['time_std']} s, "
                   f"mean speed {r['mean_speed']} m/s")
@@ -473,9 +457,9 @@ def main(argv=None) -> int:
             t, x = tr[:, 0], tr[:, 1]
             dt = float(t[1] - t[0])
             w = int(round(1.0 / dt))
-            win = np.convolve(np.gradient(x, t), np.ones(w) / w, mode="valid") >= 1.5
+            fast = np.convolve(np.gradient(x, t), np.ones(w) / w, mode="valid") >= 1.5
             best = cur = 0
-            for ok in win:
+            for ok in fast:
                 cur = cur + 1 if ok else 0
                 best = max(best, cur)
             stretches.append(best * dt + 1.0 if best else 0.0)
