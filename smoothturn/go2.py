@@ -64,7 +64,7 @@ def description_dir() -> Path:
         raise RuntimeError("example-robot-data is not installed: pip install example-robot-data") from exc
     for f in dist.files or ():
         if str(f).endswith("go2_description/urdf/go2.urdf"):
-            return Path(dist.locate_file(f)).parent.parent
+            return Path(str(dist.locate_file(f))).parent.parent
     raise RuntimeError("example-robot-data does not ship go2_description/urdf/go2.urdf")
 
 
@@ -178,6 +178,15 @@ def _urdf_origin(el) -> np.ndarray:
     return T
 
 
+def _attr(el: ET.Element, path: str, key: str) -> str:
+    """Attribute ``key`` of ``el``'s child at ``path``; ValueError naming both when the URDF lacks it."""
+    child = el.find(path)
+    value = None if child is None else child.get(key)
+    if value is None:
+        raise ValueError(f"{urdf_path()}: <{el.tag} name={el.get('name')!r}> has no {path} with a {key!r}")
+    return value
+
+
 def mesh_visuals() -> list[tuple[str, Path, np.ndarray]]:
     """The Go2's STL meshes, for display only: ``[(mujoco body name, stl path, 4×4 pose in that body)]``.
 
@@ -188,22 +197,22 @@ def mesh_visuals() -> list[tuple[str, Path, np.ndarray]]:
     into (``fusestatic``). The physics model (:func:`build_mj_model`) has none of them.
     """
     root = ET.parse(urdf_path()).getroot()
-    parent_joint = {j.find("child").get("link"): j for j in root.iter("joint")}
+    parent_joint = {_attr(j, "child", "link"): j for j in root.iter("joint")}
     meshes_dir = description_dir() / "collisions"
     out = []
     for link in root.iter("link"):
-        name = link.get("name")
-        items = [(c, Path(c.find("geometry/mesh").get("filename")).name) for c in link.findall("collision")
+        name = link.get("name", "")
+        items = [(c, Path(_attr(c, "geometry/mesh", "filename")).name) for c in link.findall("collision")
                  if c.find("geometry/mesh") is not None]
         if not items:
-            items = [(v, Path(v.find("geometry/mesh").get("filename")).stem + "_convex.stl")
+            items = [(v, Path(_attr(v, "geometry/mesh", "filename")).stem + "_convex.stl")
                      for v in link.findall("visual") if v.find("geometry/mesh") is not None]
         if not items:
             continue
         body, T_body = name, np.eye(4)  # walk up fixed joints to the MuJoCo body this link is fused into
         while body in parent_joint and parent_joint[body].get("type") == "fixed":
             T_body = _urdf_origin(parent_joint[body]) @ T_body
-            body = parent_joint[body].find("parent").get("link")
+            body = _attr(parent_joint[body], "parent", "link")
         for el, stl in items:
             if (meshes_dir / stl).exists():
                 out.append((body, meshes_dir / stl, T_body @ _urdf_origin(el)))
@@ -245,6 +254,9 @@ def mj_to_pin_q(qpos: np.ndarray) -> np.ndarray:
 def srdf_standing_joint_pos() -> np.ndarray:
     """The SRDF's "standing" joint values, in JOINT_NAMES order (not held at kp 25; see DEFAULT_JOINT_POS)."""
     text = srdf_path().read_text()
-    state = re.search(r'<group_state name="standing".*?</group_state>', text, re.S).group(0)
+    found = re.search(r'<group_state name="standing".*?</group_state>', text, re.S)
+    if found is None:
+        raise ValueError(f"{srdf_path()}: no group_state named 'standing'")
+    state = found.group(0)
     values = dict(re.findall(r'<joint name="(\w+)" value="([^"]+)"', state))
     return np.array([float(values[n]) for n in JOINT_NAMES])

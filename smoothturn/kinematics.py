@@ -61,25 +61,25 @@ class LegKinematics:
         self.mass = np.zeros((4, 3))
         self.lever = np.zeros((4, 3, 3))  # link CoM in the joint frame
         self.inertia = np.zeros((4, 3, 3, 3))  # about the CoM, joint frame
-        for l, ids in enumerate(legs):
+        for leg, ids in enumerate(legs):
             if model.parents[ids[0]] != 1 or model.parents[ids[1]] != ids[0] or model.parents[ids[2]] != ids[1]:
                 raise ValueError("expected each leg as a hip → thigh → calf chain on the base")
             for k, j in enumerate(ids):
                 short = model.joints[j].shortname()
                 if short not in ax:
                     raise ValueError(f"unsupported joint type {short} for {model.names[j]}")
-                self.axis[l, k] = ax[short]
-                self.place_R[l, k] = model.jointPlacements[j].rotation
-                self.place_p[l, k] = model.jointPlacements[j].translation
-                self.mass[l, k] = model.inertias[j].mass
-                self.lever[l, k] = model.inertias[j].lever
-                self.inertia[l, k] = model.inertias[j].inertia
+                self.axis[leg, k] = ax[short]
+                self.place_R[leg, k] = model.jointPlacements[j].rotation
+                self.place_p[leg, k] = model.jointPlacements[j].translation
+                self.mass[leg, k] = model.inertias[j].mass
+                self.lever[leg, k] = model.inertias[j].lever
+                self.inertia[leg, k] = model.inertias[j].inertia
         self.foot_p = np.zeros((4, 3))
-        for l, name in enumerate(go2.FOOT_NAMES):
+        for leg, name in enumerate(go2.FOOT_NAMES):
             frame = model.frames[model.getFrameId(name)]
-            if frame.parentJoint != legs[l][2]:
+            if frame.parentJoint != legs[leg][2]:
                 raise ValueError(f"foot frame {name} is not on the calf joint")
-            self.foot_p[l] = frame.placement.translation
+            self.foot_p[leg] = frame.placement.translation
         self.base_mass = float(model.inertias[1].mass)
         self.base_lever = np.array(model.inertias[1].lever)
         self.total_mass = float(pin.computeTotalMass(model))
@@ -144,11 +144,11 @@ class LegKinematics:
             w = w_par + sq
             al = (Et @ al[..., None])[..., 0] + cross(w_par, sq)
             c = self.lever[:, k]
-            I = self.inertia[:, k]
+            inertia = self.inertia[:, k]
             a_c = a + cross(al, c) + cross(w, cross(w, c))
             Fk = self.mass[:, k, None] * a_c
-            Iw = (I @ w[..., None])[..., 0]
-            Nk = (I @ al[..., None])[..., 0] + cross(w, Iw) + cross(c, Fk)
+            Iw = (inertia @ w[..., None])[..., 0]
+            Nk = (inertia @ al[..., None])[..., 0] + cross(w, Iw) + cross(c, Fk)
             F.append(Fk)
             N.append(Nk)
         tau = np.empty((B, 4, 3))

@@ -271,7 +271,7 @@ class Simulation:
             vx_b, vy_b = r.init_lin_vel * u[29], r.init_lin_vel * u[30]
             qvel[0:2] = [c * vx_b - s * vy_b, s * vx_b + c * vy_b]
             qvel[3:6] = r.init_ang_vel * u[31:34]
-            self._set_env_params(i, fric, mass)
+            self._set_env_params(int(i), fric, mass)
             self.state[i] = self._make_state(qpos, qvel)
             self.diverged[i] = False
         self._refresh_sensors(ids)
@@ -327,7 +327,7 @@ class Simulation:
             self.kp[changed] = kp[changed]
             self.kd[changed] = kd[changed]
             for i in changed:
-                self._set_gains(i)
+                self._set_gains(int(i))
         ctrl = kp * (q - self.joint_offset) + kd * dq + tau
         self._ctrl[:] = ctrl[:, None, :]
         t_expected = self.state[:, 0] + self.config.decimation * self.config.dt

@@ -2,7 +2,8 @@
 
 Everything is numpy, batched over environments first (``B``), SI units and radians. Poses are planar
 ``(x, y, yaw)`` in metres and radians; ``_w`` is the world frame, ``_b`` the robot's yaw frame.
-Equation references are to the SmoothTurn paper ("SmoothTurn: Learning to Turn Smoothly for Agile Navigation with Quadrupedal Robots").
+Equation references are to the SmoothTurn paper ("SmoothTurn: Learning to Turn Smoothly for Agile
+Navigation with Quadrupedal Robots").
 """
 from __future__ import annotations
 
@@ -79,7 +80,8 @@ class Thresholds:
         try:
             return cls.from_deg(*(float(d[k]) for k in cls.JSON_KEYS))
         except (KeyError, TypeError, ValueError):
-            raise ValueError(f"bad thresholds {d!r}: expected keys {list(cls.JSON_KEYS)} with numbers or 'inf'") from None
+            raise ValueError(f"bad thresholds {d!r}: expected keys {list(cls.JSON_KEYS)} with numbers or 'inf'") \
+                from None
 
     @classmethod
     def from_any(cls, v) -> Thresholds:
@@ -192,7 +194,7 @@ class GoalTracker:
         seqs = list(goals_w)
         if len(seqs) != len(env_ids):
             raise ValueError(f"got {len(seqs)} goal sequences for {len(env_ids)} environments")
-        for env, seq in zip(env_ids, seqs):
+        for env, seq in zip(env_ids, seqs, strict=True):
             seq = np.asarray(seq, dtype=float).reshape(-1, 3)
             n = seq.shape[0]
             if not 1 <= n <= self.max_goals:

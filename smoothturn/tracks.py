@@ -331,7 +331,8 @@ def add_cli(subparsers) -> None:
     p_rand.add_argument("--goals", type=int, default=8, help="number of goals")
     p_rand.add_argument("--seed", type=int, default=0, help="random seed (same seed, same track)")
     p_rand.add_argument("--max-turn-deg", type=float, default=180.0, help="turns drawn from ±this [deg]")
-    p_rand.add_argument("--length", default="0,4.5", metavar="LO,HI", help="leg length range after the 0.5 m pre-step [m]")
+    p_rand.add_argument("--length", default="0,4.5", metavar="LO,HI",
+                        help="leg length range after the 0.5 m pre-step [m]")
     p_rand.add_argument("--name", default=None, help="track name (default random-N-SEED)")
     p_rand.add_argument("--out", default=None, metavar="FILE.json", help="write here instead of printing")
     p_rand.set_defaults(func=_cmd_random)

@@ -42,6 +42,7 @@ def test_shipped_onnx_policy_matches_torchscript(name):
     np.testing.assert_allclose(one, a_ts[-1:], atol=1e-5, rtol=1e-5)
 
 
+@pytest.mark.slow
 def test_export_cli_rewrites_policy_onnx(tmp_path, capsys, monkeypatch):
     monkeypatch.setattr(cli, "SUBCOMMAND_MODULES", ("smoothturn.rl.cli",))
     for f in ("policy.pt", "policy.json"):

@@ -78,7 +78,7 @@ def test_com_feet_and_jacobians_agree(models):
         np.testing.assert_allclose(com, d.subtree_com[m.body("base").id], atol=1e-9)
         pin.computeJointJacobians(pm, pd, q)
         R = d.xmat[m.body("base").id].reshape(3, 3)
-        for gid, fid in zip(foot_ids, frame_ids):
+        for gid, fid in zip(foot_ids, frame_ids, strict=True):
             np.testing.assert_allclose(pd.oMf[fid].translation, d.geom_xpos[gid], atol=1e-9)
             jp = np.zeros((3, m.nv))
             mujoco.mj_jac(m, d, jp, None, d.geom_xpos[gid], m.geom_bodyid[gid])

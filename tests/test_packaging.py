@@ -6,6 +6,8 @@ import sys
 import zipfile
 from pathlib import Path
 
+import pytest
+
 ROOT = Path(__file__).resolve().parent.parent
 #: What the policy controllers and deployment need at run time (checkpoints stay in the repository).
 RUNTIME_FILES = ("policy.pt", "policy.json", "policy.onnx", "config.json")
@@ -25,6 +27,7 @@ def build_wheel(tmp_path: Path) -> Path:
     return wheel
 
 
+@pytest.mark.slow
 def test_wheel_contains_and_finds_the_shipped_policies(tmp_path):
     wheel = build_wheel(tmp_path)
     names = set(zipfile.ZipFile(wheel).namelist())

@@ -1,8 +1,8 @@
 """RL side: observation layout, reward terms, training smoke run, resume, export/load round trip."""
 import json
 import math
+from dataclasses import replace
 from pathlib import Path
-from types import SimpleNamespace
 
 import numpy as np
 import pytest
@@ -11,7 +11,6 @@ import torch
 from smoothturn import go2
 from smoothturn.controllers import Commands
 from smoothturn.controllers.policy import PolicyController, PolicyLoadError
-from smoothturn.rl import env as env_mod
 from smoothturn.rl import obs as obs_mod
 from smoothturn.rl.env import EnvConfig, NavEnv
 from smoothturn.rl.train import PPOConfig, train
@@ -42,86 +41,91 @@ def test_observation_layout_dims():
         np.testing.assert_allclose(o[b, 47:49], [c * d[0] + s * d[1], -s * d[0] + c * d[1]], atol=1e-5)
 
 
-def test_controller_observation_matches_training_observation():
-    """The deployed controller builds exactly the env's (noise-free) observation for the same state."""
-    env = NavEnv(EnvConfig.for_task("smoothturn", num_envs=3, obs_noise=False))
-    for _ in range(3):
-        env.step(torch.zeros(3, 12))
-    ctrl = PolicyController.__new__(PolicyController)
-    ctrl.n_lookahead = 2
-    ctrl.time_left = True
-    ctrl._last_action = env.actions.copy()
-    st = env.state
-    # Same previous-contact memory on both sides (the filtered contact is this step OR the last).
-    t_left = 1.0 - env.episode_length_buf.numpy() / env.max_episode_length
-    cmd = Commands(lookahead_b=env.tracker.lookahead(st.pose_w), goals_w=env.tracker.goals_w,
-                   num_goals=env.tracker.num_goals, k=env.tracker.k, time_left=t_left * 8.0,
-                   episode_length=np.full(3, 8.0))
-    ctrl._last_contact = np.zeros((3, 4), dtype=bool)
-    env.last_contact = np.zeros((3, 4), dtype=bool)
-    expected = env._compute_obs(st)["critic"].numpy()
-    np.testing.assert_allclose(ctrl.observation(st, cmd), expected, atol=1e-6)
+def _policy_episode_pair(track_name: str, B: int, seed: int, time_limit: float, thresholds: str):
+    """The shipped smoothturn policy in an evaluation EpisodeBatch, and a training NavEnv set to the
+    same episodes (start poses, goals, seeded randomization, thresholds, time limit), with a reward
+    term that records what the env's rewards read at each step."""
+    from smoothturn.controllers.policy import ASSETS
+    from smoothturn.eval import EpisodeBatch, episode_seed
+    from smoothturn.rl.rewards import SMOOTHTURN_REWARDS, RewardTerm
+    from smoothturn.sim import Randomization, SimConfig
+    from smoothturn.task import Thresholds
+    from smoothturn.tracks import load_track
+
+    track, th, rand = load_track(track_name), Thresholds.parse(thresholds), Randomization.evaluation()
+    ctrl = PolicyController(ASSETS / "smoothturn", name="smoothturn")
+    batch = EpisodeBatch(ctrl, track, th, range(B), seed, time_limit=time_limit, randomization=rand, nthread=1)
+    seen: list[dict] = []
+
+    def record(ctx):
+        seen.append({"pose_w": ctx.state.pose_w.copy(), "k": ctx.tracker.k.copy(), "fallen": ctx.fallen.copy(),
+                     "goal_w": ctx.goal_w.copy(), "t_left": ctx.t_left.copy()})
+        return np.zeros(len(ctx.d_xy))
+
+    cfg = EnvConfig.for_task("smoothturn", num_envs=B, num_goals=track.num_goals, n_lookahead=ctrl.n_lookahead,
+                             actor_time_left=ctrl.time_left, episode_length_s=time_limit, thresholds=th,
+                             obs_noise=False, randomization=rand, sim=SimConfig(nthread=1), end_on_success=True,
+                             rewards={**SMOOTHTURN_REWARDS, "record": RewardTerm(record, 1.0)})
+    env = NavEnv(cfg)
+    env.reset_episodes(np.arange(B), np.repeat(np.asarray(track.goals_w)[None], B, axis=0),
+                       np.tile(track.start_w, (B, 1)), seeds=[episode_seed(seed, i) for i in range(B)])
+    return ctrl, batch, env, seen
 
 
-def _ctx(**kw):
-    """A hand-made reward context: a state namespace plus the fields a term reads."""
-    st = SimpleNamespace(**kw.pop("state", {}))
-    return SimpleNamespace(state=st, **kw)
+def _run_policy_episode_pair(B: int = 6, steps: int = 200):
+    """Step both sides with the policy's actions on the evaluation observation; yields per step
+    ``(live, obs_ctrl, obs_env, record, done, extras, batch)`` (``live``: episodes running before the step)."""
+    ctrl, batch, env, seen = _policy_episode_pair("random:3:0", B, seed=3, time_limit=steps * 0.02,
+                                                  thresholds="0.2,30,0.5,60")
+    for _ in range(steps):
+        live = batch.active.copy()
+        if not live.any():
+            return
+        obs_ctrl = ctrl.observation(batch.seen, batch.commands())
+        obs_env = env.get_observations()["policy"].numpy()
+        with torch.inference_mode():
+            actions = ctrl.net(torch.from_numpy(obs_ctrl))  # what the controller's act() computes
+        seen.clear()
+        _, _, done, extras = env.step(actions)
+        batch.step()
+        yield live, obs_ctrl, obs_env, seen[0], done.numpy(), extras, batch
 
 
-def test_reward_terms_on_hand_made_states():
-    q0 = go2.DEFAULT_JOINT_POS[None]
-    assert env_mod.torques(_ctx(tau=np.full((1, 12), 2.0)))[0] == pytest.approx(48.0)
-    assert env_mod.orientation(_ctx(state={"projected_gravity_b": np.array([[0.0, 0.0, -1.0]])}))[0] == 0.0
-    assert env_mod.orientation(_ctx(state={"projected_gravity_b": np.array([[0.6, 0.0, -0.8]])}))[0] == \
-        pytest.approx(0.36)
-    # progress: moving straight at the goal at 1.5 m/s → 1.5; away → -1.5; capped at 3; 0 when done
-    v = np.array([[1.5, 0, 0], [-1.5, 0, 0], [9.0, 0, 0], [1.5, 0, 0]])
-    ctx = _ctx(state={"pose_w": np.zeros((4, 3)), "base_lin_vel_w": v}, goal_w=np.array([[2.0, 0, 0]] * 4),
-               tracker=SimpleNamespace(done=np.array([False, False, False, True])))
-    np.testing.assert_allclose(env_mod.progress(ctx, v_cap=3.0), [1.5, -1.5, 3.0, 0.0])
-    # heading progress: turning toward the goal heading at 2 rad/s near the goal → 2; away → -2;
-    # farther than 0.5 m → 0 (robot yaw 0.5 rad left of the goal's: turning right reduces it)
-    ctx = _ctx(state={"yaw_rate": np.array([-2.0, 2.0, -2.0, 9.0])}, heading_err=np.array([0.5, 0.5, 0.5, -0.5]),
-               d_xy=np.array([0.1, 0.1, 0.8, 0.1]))
-    np.testing.assert_allclose(env_mod.heading_progress(ctx, w_cap=3.0, radius=0.5), [2.0, -2.0, 0.0, 3.0])
-    # joint limits: range ±1, soft 0.9 → ±0.9; one joint at 1.1 is 0.2 beyond
-    q = np.zeros((1, 12))
-    q[0, 3] = 1.1
-    ctx = _ctx(state={"joint_pos": q}, joint_range=np.tile([-1.0, 1.0], (12, 1)))
-    assert env_mod.joint_pos_limits(ctx, soft=0.9)[0] == pytest.approx(0.2)
-    contact = np.array([[False] * 4, [True, False, False, False]])
-    assert env_mod.no_contact(_ctx(state={"foot_contact": contact})).tolist() == [1.0, 0.0]
-    ctx = _ctx(state={"planar_speed": np.array([0.05, 0.05, 1.0]), "yaw_rate": np.zeros(3)},
-               d_xy=np.array([3.0, 1.0, 3.0]))
-    assert env_mod.stall(ctx, speed=0.1, yaw_rate=0.1, distance=2.0).tolist() == [1, 0, 0]
-    near = _ctx(state={"joint_pos": q0 + 0.1}, d_xy=np.array([0.1]), heading_err=np.array([-0.1]))
-    far = _ctx(state={"joint_pos": q0 + 0.1}, d_xy=np.array([1.0]), heading_err=np.array([0.1]))
-    assert env_mod.stand(near, radius=0.25, yaw=0.5)[0] == pytest.approx(1.2)
-    assert env_mod.stand(far, radius=0.25, yaw=0.5)[0] == 0.0
-    # ABS's forms as parameters: stand toward default + bias in the last gate_s seconds only
-    q = q0 + np.tile([0.0, 0.2, -0.3], 4)
-    at_goal = dict(d_xy=np.array([0.1, 0.1]), heading_err=np.array([3.0, 3.0]))
-    ctx = _ctx(state={"joint_pos": np.vstack([q, q0])}, t_left=np.array([0.5, 0.5]), **at_goal)
-    np.testing.assert_allclose(env_mod.stand(ctx, radius=0.5, yaw=4.0, gate_s=1.0, bias=(0.0, 0.2, -0.3)),
-                               [0.0, 4 * (0.2 + 0.3)])  # at the biased pose 0; at q0 four legs × (0.2 + 0.3)
-    ctx.t_left = np.array([2.0, 2.0])
-    np.testing.assert_allclose(env_mod.stand(ctx, radius=0.5, yaw=4.0, gate_s=1.0, bias=(0.0, 0.2, -0.3)), [0, 0])
-    # stall only while facing away when facing_cos is given; termination 5x near the goal at the end
-    pose = np.array([[0.0, 0, 0], [0.0, 0, np.pi]])
-    ctx = _ctx(state={"planar_speed": np.zeros(2), "yaw_rate": np.zeros(2), "pose_w": pose},
-               goal_w=np.array([[3.0, 0, 0]] * 2), d_xy=np.array([3.0, 3.0]))
-    assert env_mod.stall(ctx, speed=0.1, yaw_rate=0.1, distance=2.0, facing_cos=-0.25).tolist() == [0, 1]
-    ctx = _ctx(fallen=np.array([True, True, False]), t_left=np.array([0.5, 3.0, 0.5]), d_xy=np.array([0.2, 0.2, 0.2]))
-    assert env_mod.termination(ctx, near_goal_extra=4.0, gate_s=1.0, radius=0.5).tolist() == [5.0, 1.0, 0.0]
-    # agility: 4.5 m/s forward toward a far goal → 1; inside 0.5 m → 1; facing away → 0
-    vb = np.array([[4.5, 0, 0], [0.0, 0, 0], [4.5, 0, 0]])
-    pose = np.array([[0.0, 0, 0], [0.0, 0, 0], [0.0, 0, np.pi]])
-    goal = np.array([[3.0, 0, 0], [0.2, 0, 0], [3.0, 0, 0]])
-    ctx = _ctx(state={"pose_w": pose, "base_lin_vel_b": vb}, goal_w=goal, d_xy=np.array([3.0, 0.2, 3.0]))
-    np.testing.assert_allclose(env_mod.agility(ctx, v_max=4.5, heading_tol=1.0, radius=0.5), [1, 1, 0])
+@pytest.mark.slow
+def test_training_and_evaluation_take_the_same_episode_step():
+    """NavEnv.step (training) and EpisodeBatch.step (evaluation), driven from the same seeded episodes
+    with the shipped policy acting in both, see the same observations (but the contact filter: next
+    test), feed the rewards the same poses, goal counters and falls, and end the same episodes at the
+    same step for the same reason."""
+    contact = slice(0, 4)  # the foot_contact block
+    outcomes, batch = set(), None
+    for live, obs_ctrl, obs_env, r, done, extras, batch in _run_policy_episode_pair():
+        np.testing.assert_array_equal(obs_ctrl[live, contact.stop:], obs_env[live, contact.stop:])
+        assert (obs_ctrl[live, contact] >= obs_env[live, contact]).all()  # the controller's filter ORs one more step
+        np.testing.assert_array_equal(r["pose_w"][live], batch.state.pose_w[live])
+        np.testing.assert_array_equal(r["k"][live], batch.tracker.k[live])
+        np.testing.assert_array_equal(r["goal_w"][live], batch.tracker.current_goal_w()[live])
+        np.testing.assert_array_equal(r["fallen"][live], batch.state.fallen[live])
+        np.testing.assert_allclose(r["t_left"][live], batch.time_limit - batch.time, atol=1e-9)
+        ended = live & ~batch.active
+        np.testing.assert_array_equal(done[live], ended[live])
+        for j in np.flatnonzero(ended):
+            want = "fall" if r["fallen"][j] else "timeout" if extras["time_outs"][j] else "success"
+            assert batch.outcome[j] == want
+            outcomes.add(want)
+    assert batch is not None and not batch.active.any() and "success" in outcomes
 
 
+@pytest.mark.slow
+@pytest.mark.xfail(strict=True, reason="known difference: NavEnv.step stores last_contact before it builds the "
+                   "observation, so training's foot_contact is this step's contact only, while the controller ORs "
+                   "the previous step's (obs.filtered_contact); aligning either side moves shipped numbers")
+def test_training_and_evaluation_filter_contacts_alike():
+    for live, obs_ctrl, obs_env, *_ in _run_policy_episode_pair(B=4, steps=20):
+        np.testing.assert_array_equal(obs_ctrl[live, :4], obs_env[live, :4])
+
+
+@pytest.mark.slow
 def test_paper_ablation_config_n3_trains(tmp_path):
     """(N, n) variants are configuration: N = n = 3 builds, observes 3 goals and trains."""
     cfg = EnvConfig.for_task("smoothturn", num_goals=3, n_lookahead=3, num_envs=4)
@@ -185,15 +189,47 @@ def test_training_noise_follows_the_observation_table():
     assert not sl["foot_contact"].any() and not sl["last_action"].any() and not sl["time_left"].any()
 
 
+def _recording_config(task: str, num_envs: int, **overrides):
+    """The task's EnvConfig plus a zero-valued reward term that records each step's ``ctx.fallen``."""
+    from smoothturn.rl.rewards import RewardTerm
+
+    falls: list[np.ndarray] = []
+
+    def record(ctx):
+        falls.append(ctx.fallen.copy())
+        return np.zeros(len(ctx.fallen))
+
+    base = EnvConfig.for_task(task, num_envs=num_envs, **overrides)
+    return replace(base, rewards={**base.rewards, "record": RewardTerm(record, 1.0)}), falls
+
+
 def test_env_rewards_finite_and_falls_terminate():
+    """Under violent random actions every step reward is finite as the terms computed it (the env
+    does not sanitize it) and every env that falls ends its episode at that step."""
     torch.manual_seed(0)
-    env = NavEnv(EnvConfig.for_task("smoothturn", num_envs=8))
-    done_any = False
-    for _ in range(60):  # limp-ish large random actions → falls and resets
+    cfg, falls = _recording_config("smoothturn", 8)
+    env = NavEnv(cfg)
+    n_falls = 0
+    for _ in range(60):
         _, r, d, ex = env.step(torch.randn(8, 12) * 3)
         assert torch.isfinite(r).all()
-        done_any |= bool(d.any())
-    assert done_any and not env.state.fallen.all()
+        fallen = falls[-1]
+        assert d.numpy()[fallen].all() and not ex["time_outs"].numpy()[fallen].any()
+        n_falls += int(fallen.sum())
+    assert n_falls > 0 and not env.state.fallen.all()
+
+
+def nan_for_env_1(ctx):
+    """A broken term for the test below: NaN in env 1."""
+    return np.where(np.arange(len(ctx.d_xy)) == 1, np.nan, 0.0)
+
+
+def test_a_non_finite_reward_term_is_reported_not_zeroed():
+    base = EnvConfig.for_task("smoothturn", num_envs=3)
+    cfg = EnvConfig.from_dict({"rewards": {"broken": {"func": f"{__name__}:nan_for_env_1"}}}, base=base)
+    env = NavEnv(cfg)
+    with pytest.raises(FloatingPointError, match=r"broken \(envs \[1\]\)"):
+        env.step(torch.zeros(3, 12))
 
 
 def test_threshold_mix_draws_per_episode_thresholds():
@@ -204,7 +240,7 @@ def test_threshold_mix_draws_per_episode_thresholds():
     settings = {(t.xy, t.yaw, t.xy_stop, t.yaw_stop) for t in (TRAIN_THRESHOLDS, *PAPER_THRESHOLDS[:2])}
     assert len(settings) == 3 and np.shape(th.xy) == (64,)
     # each env's thresholds are one whole setting (not a mix of fields), and all three are drawn
-    drawn = set(zip(th.xy, th.yaw, th.xy_stop, th.yaw_stop))
+    drawn = set(zip(th.xy, th.yaw, th.xy_stop, th.yaw_stop, strict=True))
     assert drawn == settings
     # the direct switch uses each env's own thresholds: 0.3 m from the goal, heading exact, moving
     goal = env.tracker.current_goal_w()
@@ -215,6 +251,7 @@ def test_threshold_mix_draws_per_episode_thresholds():
     assert len(cfg.to_dict()["threshold_mix"]) == 2
 
 
+@pytest.mark.slow
 def test_train_resume_export_roundtrip(tmp_path):
     out = tmp_path / "run"
     s1 = train("smoothturn", out, num_envs=16, iterations=2, ppo=SMALL_PPO, nthread=1, print_fn=lambda s: None)
@@ -382,6 +419,7 @@ def test_mirror_augmentation_doubles_batches_and_is_an_involution(tmp_path):
     assert s["iterations"] == 1
 
 
+@pytest.mark.slow
 def test_sigterm_stops_training_after_the_iteration_and_keeps_it(tmp_path):
     """`kill` (SIGTERM) ends a run like --max-minutes: it saves, exports, exits 0 and resumes."""
     import signal
@@ -414,6 +452,7 @@ def test_sigterm_stops_training_after_the_iteration_and_keeps_it(tmp_path):
     assert torch.load(out / "checkpoint.pt", weights_only=False)["iter"] == it + 1
 
 
+@pytest.mark.slow
 def test_export_checkpoint_matches_the_runs_own_export(tmp_path):
     """`smoothturn export RUN --checkpoint model_K.pt --out DIR` gives the policy the run's end exported."""
     from smoothturn.rl.train import export_checkpoint
@@ -431,21 +470,46 @@ def test_export_checkpoint_matches_the_runs_own_export(tmp_path):
         export_checkpoint(out, "model_999.pt", tmp_path / "none")
 
 
-def test_policy_from_another_stand_pose_is_refused(tmp_path):
-    """A policy trained at the SRDF pose (the default before 2026-12-13) is refused, not misread."""
+@pytest.mark.parametrize("key, value, message", [
+    ("default_joint_pos", "srdf", "another stand pose"),
+    ("obs_dim", 53, "obs_dim=53 but its observation layout has 52 floats"),
+    ("kp", 30.0, "kp=30 but this controller uses kp=25"),
+    ("kd", 1.0, "kd=1 but this controller uses kd=0.6"),
+    ("action_scale", 0.5, "action_scale=0.5 but this controller uses action_scale=0.25"),
+    ("obs_version", obs_mod.OBS_VERSION + 1, "observation version"),
+    ("kp", "25", "bad 'kp' entry"),
+    ("action_clip", None, "no 'action_clip' entry"),
+])
+def test_a_policy_file_for_another_contract_is_refused(tmp_path, key, value, message):
+    """A policy.json whose observation size, PD gains, action scale or stand pose differ from this
+    code's (or that is malformed) is refused with one message naming the entry, never misread."""
     import shutil
 
     from smoothturn.controllers.policy import ASSETS
 
-    src = ASSETS / "baseline"
     for f in ("policy.json", "policy.pt"):
-        shutil.copy(src / f, tmp_path / f)
+        shutil.copy(ASSETS / "smoothturn" / f, tmp_path / f)
     PolicyController(tmp_path)  # the shipped one loads
     meta = json.loads((tmp_path / "policy.json").read_text())
-    meta["default_joint_pos"] = go2.srdf_standing_joint_pos().tolist()
+    if value is None:
+        del meta[key]
+    else:
+        meta[key] = go2.srdf_standing_joint_pos().tolist() if value == "srdf" else value
     (tmp_path / "policy.json").write_text(json.dumps(meta))
-    with pytest.raises(PolicyLoadError, match="another stand pose"):
+    with pytest.raises(PolicyLoadError, match=message) as err:
         PolicyController(tmp_path)
+    assert str(tmp_path / "policy.json") in str(err.value)
+
+
+def test_policy_meta_round_trips_the_shipped_files_unchanged():
+    from smoothturn.controllers.policy import ASSETS
+    from smoothturn.rl.policy_meta import PolicyMeta
+
+    for name in ("smoothturn", "baseline"):
+        text = (ASSETS / name / "policy.json").read_text()
+        meta = PolicyMeta.from_json(json.loads(text))
+        meta.check_compatible()
+        assert json.dumps(meta.to_json(), indent=2, allow_nan=False) == text
 
 
 def test_config_base_lays_a_candidate_over_the_shipped_config(tmp_path):

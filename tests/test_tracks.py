@@ -170,6 +170,6 @@ def test_time_limit_convention(tmp_path):
     assert load_track(f).effective_time_limit() == 25.0
     assert load_track(f).to_json_dict()["time_limit"] == 25.0
     for bad in ("-1", "0", '"ten"'):
-        f.write_text('{"goals": [[3, 0, 0]], "time_limit": %s}' % bad)
+        f.write_text(f'{{"goals": [[3, 0, 0]], "time_limit": {bad}}}')
         with pytest.raises(TrackFileError, match="time_limit"):
             load_track(f)

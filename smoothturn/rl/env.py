@@ -106,7 +106,7 @@ class EnvConfig:
         unknown = sorted(set(d) - names)
         if unknown:
             raise ValueError(f"unknown EnvConfig field(s) {unknown}; known: {sorted(names)}")
-        out = {}
+        out: dict[str, Any] = {}
         for k, v in d.items():
             cur = getattr(base, k)
             if k == "thresholds":
@@ -193,7 +193,7 @@ class NavEnv:
         #: (perm, sign) left-right mirror of each observation group (smoothturn.rl.symmetry)
         self.mirror_maps = {"policy": obs_mod.mirror_map(actor), "critic": obs_mod.mirror_map(actor),
                             "privileged": obs_mod.mirror_map(obs_mod.privileged_terms(cfg.actor_time_left))}
-        self._finished = {"goal_success": [], "fall": [], "episode_len": []}
+        self._finished: dict[str, list[np.ndarray]] = {"goal_success": [], "fall": [], "episode_len": []}
         self.state = self._reset_envs(np.arange(B))
         # Spread resets over the episode so that the batch does not reset in lockstep.
         self.episode_length_buf[:] = torch.from_numpy(self.rng.integers(0, self.max_episode_length, B))
@@ -228,7 +228,7 @@ class NavEnv:
             self._episode_sums["end_bonus"] += bonus
             rew = rew + bonus
         done = fallen | time_out | success
-        extras = {"time_outs": torch.from_numpy(time_out & ~fallen & ~success), "log": {}}
+        extras: dict[str, Any] = {"time_outs": torch.from_numpy(time_out & ~fallen & ~success), "log": {}}
         ids = np.flatnonzero(done)
         if ids.size:
             self._record_episode_end(ids, fallen)

@@ -42,6 +42,9 @@ class PolicyExportError(ValueError):
 class Normalize(nn.Module):
     """``(x − mean) / (std + eps)``: rsl-rl's ``EmpiricalNormalization`` at inference."""
 
+    mean: torch.Tensor  # buffers (register_buffer below)
+    std: torch.Tensor
+
     def __init__(self, mean: torch.Tensor, std: torch.Tensor, eps: float):
         super().__init__()
         self.register_buffer("mean", mean.detach().clone().float())
@@ -128,7 +131,7 @@ def _torch_export(module: nn.Module, obs_dim: int, path: Path) -> None:
                               input_names=[ONNX_INPUT], output_names=[ONNX_OUTPUT], opset_version=OPSET,
                               dynamic_shapes=({0: torch.export.Dim("batch")},), verbose=False)
     finally:
-        for lg, lv in zip(quiet, levels):
+        for lg, lv in zip(quiet, levels, strict=True):
             lg.setLevel(lv)
 
 
@@ -137,7 +140,8 @@ def onnx_actions(model, obs: np.ndarray) -> np.ndarray:
     from onnx.reference import ReferenceEvaluator
 
     with np.errstate(over="ignore"):  # ELU's expm1 of large positive inputs (np.where discards it)
-        return ReferenceEvaluator(model).run(None, {ONNX_INPUT: obs.astype(np.float32)})[0]
+        out = ReferenceEvaluator(model).run(None, {ONNX_INPUT: obs.astype(np.float32)})
+    return np.asarray(out[ONNX_OUTPUT] if isinstance(out, dict) else out[0])
 
 
 def export_onnx(policy_dir: str | Path, samples: int = 256, atol: float = 1e-4) -> tuple[Path, float]:

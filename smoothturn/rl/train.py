@@ -27,6 +27,7 @@ import threading
 import time
 from dataclasses import asdict, dataclass, fields, replace
 from pathlib import Path
+from typing import Any, TextIO
 
 import numpy as np
 import torch
@@ -68,7 +69,8 @@ class PPOConfig:
         bad = sorted(set(d) - known)
         if bad:
             raise ValueError(f"unknown PPO setting(s) {bad}; known: {sorted(known)}")
-        return replace(base or cls(), **{k: (tuple(v) if isinstance(v, list) else v) for k, v in d.items()})
+        values: dict[str, Any] = {k: (tuple(v) if isinstance(v, list) else v) for k, v in d.items()}
+        return replace(base or cls(), **values)
 
     def to_rsl_rl(self) -> dict:
         model = {"class_name": "MLPModel", "hidden_dims": list(self.hidden_dims), "activation": "elu",
@@ -138,7 +140,7 @@ class TrainingRunner(OnPolicyRunner):
         self.t_start = time.time()
         self.stop_signal: int | None = None  #: set by SIGTERM/SIGHUP: stop (save, export) after this iteration
         _wrap_logger(self.logger, self, print_fn, max_minutes)
-        self._csv = None
+        self._csv: TextIO | None = None
 
     # -------------------------------------------------------------- checkpoints
     def save(self, path: str, infos: dict | None = None) -> None:
@@ -201,8 +203,9 @@ class TrainingRunner(OnPolicyRunner):
                "fall_rate": round(extras.get("Episode/fall", float("nan")), 3),
                "curriculum_c": round(self.env.curriculum.c, 3), "physics_s": round(phys, 2),
                "env_s": round(collect_time - phys, 2), "update_s": round(learn_time, 2)}
-        csv.DictWriter(self._csv, fieldnames=PROGRESS_FIELDS).writerow(row)
-        self._csv.flush()
+        if self._csv is not None:  # open_csv() ran (train() opens it before learning)
+            csv.DictWriter(self._csv, fieldnames=PROGRESS_FIELDS).writerow(row)
+            self._csv.flush()
         print_fn(f"it {it + 1:5d} | {self.samples / 1e6:7.2f} M | {row['samples_per_s']:6d} sps "
                  f"(phys {phys:.1f}s env {row['env_s']:.1f}s upd {learn_time:.1f}s) | R {rew:8.2f} | "
                  f"len {row['episode_length']:5.2f}s | goal {row['goal_success']:.3f} | "
@@ -284,7 +287,7 @@ def plot_curve(out_dir: Path) -> Path | None:
     x = np.array([float(r["samples"]) for r in rows]) / 1e6
     fig, axes = plt.subplots(2, 2, figsize=(10, 6), sharex=True)
     for ax, key, label in zip(axes.flat, ("mean_reward", "goal_success", "curriculum_c", "fall_rate"),
-                              ("mean episode reward", "goal success rate", "curriculum c", "fall rate")):
+                              ("mean episode reward", "goal success rate", "curriculum c", "fall rate"), strict=True):
         y = np.array([float(r[key]) if r[key] not in ("", "nan") else np.nan for r in rows])
         ax.plot(x, y)
         ax.set_title(label)
