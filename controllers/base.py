@@ -161,8 +161,8 @@ def available() -> list[str]:
 def make(spec: str) -> Controller:
     """A controller from ``NAME``, ``NAME:ARG`` or ``module:Class`` (see module docstring)."""
     load_builtin_modules()
-    name, _, arg = spec.partition(":")
-    arg = arg or None
+    name, _, arg_text = spec.partition(":")
+    arg = arg_text or None
     if name in BUILTINS:
         if name in TAKES_ARG:
             return BUILTINS[name](arg)
@@ -202,5 +202,6 @@ def config_fingerprint(*parts) -> str:
     import json
     from dataclasses import asdict, is_dataclass
 
-    blob = json.dumps([asdict(p) if is_dataclass(p) else p for p in parts], sort_keys=True, default=repr)
+    items = [asdict(p) if is_dataclass(p) and not isinstance(p, type) else p for p in parts]
+    blob = json.dumps(items, sort_keys=True, default=repr)
     return hashlib.sha256(blob.encode()).hexdigest()[:16]

@@ -15,6 +15,7 @@ import warnings
 from dataclasses import asdict, replace
 from importlib.metadata import PackageNotFoundError, version
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -127,7 +128,7 @@ def save_cell(d: Path, key: dict, cell: CellResult) -> None:
     with atomic_path(d / "episodes.jsonl") as tmp, open(tmp, "w", encoding="utf-8") as f:
         for r in cell.records:
             f.write(json.dumps(r, default=str) + "\n")
-    arrays = {f"ep{e}": a for e, a in cell.trajectories.items()}
+    arrays: dict[str, Any] = {f"ep{e}": a for e, a in cell.trajectories.items()}
     with atomic_path(d / "traj.npz") as tmp, open(tmp, "wb") as f:
         np.savez_compressed(f, **arrays)  # (T, 4): t, x, y, speed per kept episode
     write_text_atomic(d / "cell.json", json.dumps({"key": key, "row": cell.row}, indent=1))

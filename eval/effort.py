@@ -18,10 +18,15 @@ controller stepping at 200 Hz and one at 50 Hz are measured on the same grid.
 """
 from __future__ import annotations
 
+from typing import TYPE_CHECKING
+
 import numpy as np
 
 from smoothturn.geometry import quat_rotate
 from smoothturn.sim import MotorCommand, RobotState
+
+if TYPE_CHECKING:  # imported when first used: it loads Pinocchio
+    from smoothturn.kinematics import LegKinematics
 
 GRAVITY = 9.81
 #: Sampling period [s] of foot slip and angular jerk.
@@ -46,7 +51,7 @@ def cost_of_transport(work: float, mass: float, path_length: float, gravity: flo
     return float(work / (mass * gravity * path_length))
 
 
-_KIN = []
+_KIN: list[LegKinematics] = []
 
 
 def _kinematics():

@@ -88,7 +88,9 @@ class EpisodeBatch:
             sim_dec = dec
         self.sim = Simulation(B, replace(sim_config, decimation=sim_dec, nthread=max(1, min(nthread, B))), rand)
         start = np.tile(np.asarray(track.start_w, dtype=float), (B, 1))
-        self.state = self.sim.reset(None, start, seeds=[episode_seed(seed, i) for i in self.episodes])
+        seeds = [episode_seed(seed, i) for i in self.episodes]
+        # Simulation.reset takes one seed (SeedSequence) per env; its annotation says ndarray
+        self.state = self.sim.reset(None, start, seeds=seeds)  # type: ignore[arg-type]
         # what the controller reads (the true state unless a latency/noise perturbation intervenes)
         self.layer = p.layer(self.sim, self.episodes, seed, self.control_dt, self.time_limit) if p is not None else None
         self.seen = self.layer.observe(self.state) if self.layer is not None else self.state
@@ -170,14 +172,14 @@ class EpisodeBatch:
             bad = ~finite & self.active
             if bad.any():
                 names = ("q", "dq", "kp", "kd", "tau")
-                for j in np.flatnonzero(bad):
-                    which = [n for n, a in zip(names, rows, strict=True) if not np.isfinite(a[j]).all()]
-                    self._finish(np.arange(B) == j, "error", f"non-finite MotorCommand ({', '.join(which)}) "
+                for i in np.flatnonzero(bad):
+                    which = [n for n, a in zip(names, rows, strict=True) if not np.isfinite(a[i]).all()]
+                    self._finish(np.arange(B) == i, "error", f"non-finite MotorCommand ({', '.join(which)}) "
                                  f"at t={self.time:.2f} s")
         idle = ~self.active  # finished envs (and the ones just failed) hold a stand command
         if idle.any():
-            for a, s in zip(rows, _stand_rows(int(idle.sum())), strict=True):
-                a[idle] = s
+            for a, stand in zip(rows, _stand_rows(int(idle.sum())), strict=True):
+                a[idle] = stand
         moving = self.active
         step = lambda c: self.effort.step(self.sim.step, c, moving)  # noqa: E731
         if self.layer is None:
@@ -215,6 +217,7 @@ class EpisodeBatch:
     def records(self) -> list[dict]:
         """One JSON-ready dict per episode (see docs/eval.md for the fields)."""
         ini = self.initial
+        p, layer = self.perturbation, self.layer
         out = []
         for j, e in enumerate(self.episodes):
             t = float(self.end_time[j])
@@ -231,8 +234,8 @@ class EpisodeBatch:
                             "friction": round(float(ini["friction"][j]), 9),
                             "added_mass": round(float(ini["added_mass"][j]), 9)},
                 **self.effort.record(j, float(self.path_length[j])),
-                **({"perturb": {**self.perturbation.to_json(), **self.layer.episode_info(j, t)}}
-                   if self.layer is not None else {}),
+                **({"perturb": {**p.to_json(), **layer.episode_info(j, t)}}
+                   if p is not None and layer is not None else {}),
                 **({"traceback": self.detail[j][-4000:]} if self.detail[j] else {}),
             })
         return out

@@ -36,7 +36,7 @@ def summarize(records: list[dict]) -> dict:
     unknown = set(outcomes) - set(OUTCOMES)
     if unknown:
         raise ValueError(f"unknown outcome(s) {sorted(unknown)}; expected one of {OUTCOMES}")
-    out = {"episodes": n}
+    out: dict[str, float | int | None] = {"episodes": n}
     for o in OUTCOMES:
         out[f"{o}_rate"] = sum(x == o for x in outcomes) / n
     ok = [r for r in records if r["outcome"] == "success"]

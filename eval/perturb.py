@@ -97,9 +97,11 @@ class Perturbation:
         if self.neutral:
             return rand
         if self.axis == "friction":
-            return replace(rand, friction=tuple(self.level * f for f in rand.friction))
+            lo, hi = rand.friction
+            return replace(rand, friction=(self.level * lo, self.level * hi))
         if self.axis == "payload":
-            return replace(rand, added_mass=tuple(m + self.level for m in rand.added_mass))
+            lo, hi = rand.added_mass
+            return replace(rand, added_mass=(lo + self.level, hi + self.level))
         return rand
 
     def sim_decimation(self, decimation: int, dt: float) -> int:
@@ -176,7 +178,8 @@ class EpisodePerturbation:
         self.level = p.level
         self.episodes = [int(e) for e in episodes]
         self._pushes = None
-        self.pushes_done = [[] for _ in range(self.B)]  # (time, dvx, dvy) applied per env
+        #: (time, dvx, dvy) of the pushes applied, per env
+        self.pushes_done: list[list[tuple[float, float, float]]] = [[] for _ in range(self.B)]
         if p.axis == "push":
             self._pushes = [push_schedule(seed, e, time_limit) for e in self.episodes]
             self._next = np.zeros(self.B, dtype=int)
@@ -241,7 +244,7 @@ class EpisodePerturbation:
         self._pending.append((self._phys + self.cmd_delay, cmd))
         if self._active is None:
             self._active = cmd
-        state = None
+        state: RobotState | None = None
         g = self.sim.config.decimation
         for _ in range(self.substeps):
             while self._pending and self._pending[0][0] <= self._phys:
@@ -249,12 +252,13 @@ class EpisodePerturbation:
             state = sim_step(self._active)
             self._phys += g
             self._history.append((self._phys, state))
+        assert state is not None  # substeps >= 1
         return state
 
     def _push(self, time: float) -> None:
         """Add each push due in ``[time, time + control_dt)`` to the trunk's world-frame velocity."""
         nq = self.sim.model.nq
-        for j, (times, dirs) in enumerate(self._pushes):
+        for j, (times, dirs) in enumerate(self._pushes or []):
             k = self._next[j]
             while k < len(times) and times[k] < time + self.control_dt - 1e-9:
                 if times[k] >= time - 1e-9:

@@ -191,7 +191,7 @@ class _FollowCamera:
         """Move toward the robot ``xy`` shifted ``_CAM_LEAD`` of the way to ``goal_xy`` (at most 1.5 m)."""
         xy = np.asarray(xy, dtype=float)
         lead = _CAM_LEAD * (np.asarray(goal_xy, dtype=float) - xy)
-        target = xy + lead * min(1.0, 1.5 / max(np.linalg.norm(lead), 1e-9))
+        target = xy + lead * min(1.0, 1.5 / max(float(np.linalg.norm(lead)), 1e-9))
         self.cam.lookat[:2] += (1.0 - math.exp(-_CAM_RATE * dt)) * (target - self.cam.lookat[:2])
         return self.cam
 

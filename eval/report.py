@@ -107,10 +107,10 @@ def table_markdown(results) -> str:
             rows = [by[(tk, c, _pkey(pd), t)] for c, pd, _ in ctrls if (tk, c, _pkey(pd), t) in by]
             if len(rows) < 2:
                 continue
-            fr = {_pct(r["fall_rate"]) for r in rows}
-            sr = {_pct(r["success_rate"]) for r in rows}
-            best[t, "fr"] = min(fr, key=float) if len(fr) > 1 else None
-            best[t, "sr"] = max(sr, key=float) if len(sr) > 1 else None
+            frs = {_pct(r["fall_rate"]) for r in rows}
+            srs = {_pct(r["success_rate"]) for r in rows}
+            best[t, "fr"] = min(frs, key=float) if len(frs) > 1 else None
+            best[t, "sr"] = max(srs, key=float) if len(srs) > 1 else None
             times = [r["time_mean"] for r in rows if r.get("time_mean") is not None]
             best[t, "time"] = f"{min(times):.2f}" if times else None
         for i, (c, pd, name) in enumerate(ctrls):
@@ -219,7 +219,7 @@ def write_plots(results, out: Path) -> list[Path]:
                         continue
                     pts = a[:, 1:3]
                     seg = np.stack([pts[:-1], pts[1:]], axis=1)
-                    ax.add_collection(LineCollection(seg, array=a[1:, 3], cmap="viridis", norm=norm, lw=1.5))
+                    ax.add_collection(LineCollection(list(seg), array=a[1:, 3], cmap="viridis", norm=norm, lw=1.5))
                 _draw_goals(ax, start, goals)
                 ax.set_title(f"{c}  {Thresholds.from_json(thd).label()}", fontsize=8)
                 if j == 0:

@@ -154,7 +154,21 @@ def evaluate(controllers=None, tracks=None, thresholds=None, episodes: int | Non
     slots = _plan_keys_and_reuse(plan, seed, sim_config, rand, versions, out, fresh)
     results = Results(config, [], out, metrics=metrics)
     priors = {e.label: prior_seconds_per_episode(e.probe, max(limits.values())) for e in entries}
-    bar = CostProgress([(c.entry.label, c.entry.episodes) for c in plan], priors, progress)
+    _run_plan(plan, slots, results, CostProgress([(c.entry.label, c.entry.episodes) for c in plan], priors, progress),
+              jobs, seed, sim_config, rand, ray)
+    if out is not None and plots:
+        write_plots(results, out)
+    skipped = sum(c.resumed for c in results.cells)
+    if skipped and progress:
+        print(f"smoothturn eval: reused {skipped} finished cell(s) from {out}", file=sys.stderr)
+    return results
+
+
+def _run_plan(plan: list[CellPlan], slots: list[CellResult | None], results: Results, bar: CostProgress, jobs: int,
+              seed: int, sim_config: SimConfig, rand: Randomization, ray) -> None:
+    """Run the cells of ``plan`` not in ``slots`` (the reused ones), saving each and rewriting the
+    reports of ``results.out_dir`` as it finishes."""
+    out = results.out_dir
 
     def finished(c: CellPlan, cell: CellResult) -> None:
         bar.cell_done(c.entry.label, c.entry.episodes, cell.row["wall_s"])
@@ -176,12 +190,6 @@ def evaluate(controllers=None, tracks=None, thresholds=None, episodes: int | Non
         run_cells([c for c in plan if slots[c.n] is None], jobs, seed, sim_config, rand, bar, finished, ray)
     finally:
         bar.close()
-    if out is not None and plots:
-        write_plots(results, out)
-    skipped = sum(c.resumed for c in results.cells)
-    if skipped and progress:
-        print(f"smoothturn eval: reused {skipped} finished cell(s) from {out}", file=sys.stderr)
-    return results
 
 
 def _check_settings(episodes, seed, time_limit, jobs, backend, address) -> None:

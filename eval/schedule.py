@@ -11,6 +11,7 @@ import time
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -168,7 +169,7 @@ def ray_init(address: str | None):
     except ImportError:
         raise EvalError("--backend ray needs Ray: pip install 'smoothturn[ray]'") from None
     if not ray.is_initialized():
-        kwargs = {"address": address} if address else {}
+        kwargs: dict[str, Any] = {"address": address} if address else {}
         # Workers on this machine import this interpreter's smoothturn; on a cluster, install it on every node.
         ray.init(**kwargs, include_dashboard=False, log_to_driver=False, configure_logging=False,
                  runtime_env={"env_vars": {"OMP_NUM_THREADS": "1", THREADS_ENV: "1"}})
