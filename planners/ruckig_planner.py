@@ -262,8 +262,8 @@ class LookaheadPlanner:
 
     def __init__(self, config: PlannerConfig | None = None):
         self.config = PlannerConfig() if config is None else config
-        self.goals_w: np.ndarray | None = None
-        self.goal_yaws: np.ndarray | None = None
+        self.goals_w: np.ndarray = np.zeros((0, 3))  #: (N, 3) goals of the last reset
+        self.goal_yaws: np.ndarray = np.zeros(0)  #: (N,) their unwrapped target yaws
         self.trajectory: ChainTrajectory | None = None
         self.goal_index = 0
         #: number of replans since :meth:`reset` (the initial plan is not counted).

@@ -24,7 +24,7 @@ class GaitConfig:
     offsets: tuple = (0.0, 0.5, 0.5, 0.0)
     #: at planar reference speeds above ``fast_speed`` [m/s] the period shrinks to ``fast_period``
     fast_speed: float = 2.0
-    fast_period: float = 0.2  #: (0.26 at 1.5 m/s before 2026-12-18; docs/benchmarks.md, issue #11)
+    fast_period: float = 0.2  #: gait period at and above ``fast_speed`` [s] (0.1-s swings)
 
     def __post_init__(self):  # a list (JSON, TOML) becomes a tuple, so that the config hashes
         offsets = tuple(float(x) for x in self.offsets)

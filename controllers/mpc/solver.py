@@ -20,6 +20,7 @@ from __future__ import annotations
 import functools
 import os
 import time
+from concurrent.futures import ThreadPoolExecutor
 
 import numpy as np
 import proxsuite
@@ -66,7 +67,8 @@ class BatchedConvexMPC:
         if backend not in QP_BACKENDS:
             raise ValueError(f"unknown QP backend {backend!r}; expected one of {QP_BACKENDS}")
         self.backend = backend
-        self._pool, self._pool_size = None, 0
+        self._pool: ThreadPoolExecutor | None = None
+        self._pool_size = 0
         self.cfg = cfg
         self.mass = float(mass)
         self.inertia_b = np.asarray(inertia_b, dtype=float)
@@ -206,7 +208,6 @@ class BatchedConvexMPC:
         if n <= 1:
             return self._solve_chunk(jobs)
         if self._pool is None or self._pool_size != n:
-            from concurrent.futures import ThreadPoolExecutor
             if self._pool is not None:
                 self._pool.shutdown()
             self._pool, self._pool_size = ThreadPoolExecutor(n, thread_name_prefix="mpc-qp"), n

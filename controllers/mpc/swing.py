@@ -9,12 +9,9 @@ plus the yaw turned by ``ω_des t_td``); the second term centres the stance on t
 is the velocity feedback; the last the centripetal (turning) correction of MIT's Cheetah
 controller: a linear inverted pendulum of height h accelerates at (g/h) × (CoM − foot), so a
 turn's centripetal acceleration ω × v wants the feet (h/g) ω × v outside it (½ of that, MIT's
-gain). The offset from the hip is clipped to ``max_reach`` m.
-
-That term once read ½ √(h/g) (v × ω_des), a length per second, not a length: 5.7× too large at
-h = 0.30 m (0.20 m sideways at 1.5 m/s and 1.5 rad/s). It threw the feet outward whenever the
-body yawed while moving, and was why the trot fell at speed × yaw rate above ~1.5 m·rad/s²
-(docs/benchmarks.md, "The foothold bug and what it unlocked").
+gain). The term is a length (h/g has units s²), proportional to h; a body yawing on a straight
+line needs no centripetal force, and the term then only follows the commanded turn. The offset
+from the hip is clipped to ``max_reach`` m.
 
 Swing: horizontal cubic Bézier (control points p0, p0, pf, pf: zero velocity at both ends),
 vertical two cubic Béziers up to ``apex`` above the higher end and down again.
@@ -30,7 +27,9 @@ GRAVITY = 9.81
 
 @dataclass(frozen=True)
 class SwingConfig:
-    apex: float = 0.06  #: swing height above the lift-off/touch-down points [m] (MIT: 0.06; 0.08 before 2026-12-18)
+    """Foothold rule and swing-leg tracking gains."""
+
+    apex: float = 0.06  #: swing height above the higher of the lift-off/touch-down points [m] (MIT: 0.06)
     k_v: float = 0.08  #: Raibert velocity feedback gain [s]
     max_reach: float = 0.25  #: max horizontal foothold offset from the nominal point [m]
     #: the hip point is turned by the yaw rate over the time to touch-down plus this fraction of the
@@ -39,7 +38,7 @@ class SwingConfig:
     kp: tuple = (500.0, 500.0, 400.0)  #: Cartesian stiffness [N/m] (x, y, z)
     kd: tuple = (12.0, 12.0, 10.0)  #: Cartesian damping [N·s/m]
     #: extra joint damping on swing legs toward the swing's joint velocity, applied every physics step
-    #: [N·m·s/rad]. 2.0 (was 0.5): the 0.1-s swings of the fast gait keep up (docs/benchmarks.md, issue #11)
+    #: [N·m·s/rad]; strong enough that the 0.1-s swings of the fast gait keep up
     joint_kd: float = 2.0
 
     def __post_init__(self):  # lists (JSON, TOML) become tuples, so that the config hashes
