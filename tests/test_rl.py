@@ -328,15 +328,21 @@ def test_baseline_only_positive_rewards_keeps_termination_penalty():
     assert seen_fall
 
 
-def test_policy_without_time_input_ignores_the_time_limit(tmp_path):
-    """actor_time_left=False: the actor's observation has no remaining time (the critic's privileged
-    input has it), the export says so, and the deployed policy's actions do not depend on the limit."""
-    cfg = EnvConfig.for_task("smoothturn", num_envs=4, obs_noise=False, actor_time_left=False)
-    env = NavEnv(cfg)
+def test_actor_without_time_input_leaves_it_to_the_critic():
+    """actor_time_left=False: the actor's observation has no remaining time; the critic's privileged
+    input has it."""
+    env = NavEnv(EnvConfig.for_task("smoothturn", num_envs=4, obs_noise=False, actor_time_left=False))
     o = env.get_observations()
     assert o["policy"].shape == (4, obs_mod.obs_dim(2, time_left=False)) == (4, 52)
     t_frac = 1.0 - env.episode_length_buf.numpy() / env.max_episode_length
     np.testing.assert_allclose(o["privileged"][:, -1].numpy(), t_frac, rtol=1e-6)
+
+
+@pytest.mark.slow
+def test_policy_without_time_input_ignores_the_time_limit(tmp_path):
+    """A policy trained with actor_time_left=False says so in its export, and the deployed policy's
+    actions do not depend on the time limit."""
+    env = NavEnv(EnvConfig.for_task("smoothturn", num_envs=4, obs_noise=False, actor_time_left=False))
     out = tmp_path / "nt"
     train("smoothturn", out, num_envs=8, iterations=1, ppo=SMALL_PPO, nthread=1,
           env_overrides={"actor_time_left": False}, print_fn=lambda s: None)
@@ -400,7 +406,7 @@ def _pd_command(q):
     return MotorCommand.pd(q, obs_mod.KP, obs_mod.KD)
 
 
-def test_mirror_augmentation_doubles_batches_and_is_an_involution(tmp_path):
+def test_mirror_augmentation_doubles_batches_and_is_an_involution():
     from smoothturn.rl.symmetry import mirror_augmentation
 
     env = NavEnv(EnvConfig.for_task("smoothturn", num_envs=4, actor_time_left=False))
@@ -413,6 +419,11 @@ def test_mirror_augmentation_doubles_batches_and_is_an_involution(tmp_path):
     for k in ("policy", "critic", "privileged"):
         torch.testing.assert_close(o4[k][4:], obs[k])  # mirrored twice = the original
     torch.testing.assert_close(a4[4:], acts)
+
+
+@pytest.mark.slow
+def test_training_with_mirror_augmentation_runs(tmp_path):
+    """rsl-rl's symmetry_cfg with our mirror function trains (PPOConfig.symmetry)."""
     s = train("smoothturn", tmp_path / "sym", num_envs=8, iterations=1, nthread=1, print_fn=lambda s: None,
               ppo=PPOConfig(num_steps_per_env=4, num_learning_epochs=1, num_mini_batches=1, hidden_dims=(32, 32),
                             symmetry=True))
