@@ -41,7 +41,7 @@ def record(out: Path) -> None:
     (out / "logs.json").write_text(json.dumps(logs))
     run = out / "train"
     shutil.rmtree(run, ignore_errors=True)
-    torch.manual_seed(0)  # also what train() itself does with seed 0 (older versions did not seed)
+    torch.manual_seed(0)  # train() seeds torch from its seed too; this keeps a recording independent of it
     train("smoothturn", run, num_envs=64, iterations=3, seed=0, torch_threads=1, nthread=1, print_fn=lambda *a: None)
     ckpt = torch.load(run / "checkpoint.pt", weights_only=False)
     np.savez(out / "weights.npz", **{f"{k}.{n}": t.numpy() for k in ("actor_state_dict", "critic_state_dict")
