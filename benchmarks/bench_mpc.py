@@ -26,17 +26,18 @@ The evaluation's time is the plan's minus the early credit of the direct switch 
 s longer than the measured means at (0.2 m, 30°)(0.5 m, 60°)), so a limit set whose plan is well above the bar
 cannot meet it however well the robot tracks it.
 
-``--spin``: the shipped MPC on world-frame constant-velocity references (``TwistReference(frame="world")``:
-the base goes straight while the heading turns, so no centripetal force is needed), 3.5 s, eight envs at once on
-floors of μ 0.60, 0.62, 0.65, 0.70, 0.75, 0.80, 0.90, 1.0 (no other randomization), for several (speed, yaw rate)
-pairs: falls out of eight, for the shipped configuration and, in the same run, for ``swing.yaw_stance_fraction``
-0 (footholds turned to touch-down only) and ``--variant JSON`` if given.
+``--spin``: the shipped MPC on world-frame constant-velocity references (``TwistReference(frame="world")``: the
+base goes straight while the heading turns, so no centripetal force is needed), 3.5 s, eight envs at once on floors
+of μ 0.60, 0.62, 0.65, 0.70, 0.75, 0.80, 0.90, 1.0 (no other randomization), for several (speed, yaw rate) pairs:
+falls out of eight and the largest sideways drift, for the shipped configuration and, in the same run, for
+``swing.yaw_stance_fraction`` 0 (footholds turned to touch-down only) and ``--variant JSON`` if given.
 
 ``--falls``: six hard episodes of the 64-episode grid (``smoothturn eval --controller mpc --controller mpc-stop
 --episodes 64 --seed 0``: sharp corners at 5 m/s² on low-friction floors), each run in the same process with the
 shipped MPC, with a height weight (``q_weights`` z) of 200 instead of 500, without cross-track feedback
 (``cross_track_gain`` 0), with both, and with ``--variant JSON`` if given: outcome, time and the base's peak height
-(reference 0.30 m). With the lower height weight the base rises toward 0.40 m (legs near straight) before it falls.
+(reference 0.30 m). With the height weight 200 the base rises to ~0.40 m (legs near straight); without the
+cross-track feedback as well, every one of these episodes falls.
 
 ``--cross-track N``: the four paper tracks at (0.1 m, 5°)(0.5 m, 60°), N episodes per track (seed 0), with the
 shipped ``cross_track_gain`` and, in the same run, with 0 (no cross-track feedback; all else shipped): SR, FR, mean
@@ -114,8 +115,9 @@ SPIN_CASES = ((1.0, 1.0), (1.5, 1.0), (1.5, 1.5), (2.0, 1.0), (2.0, 1.5), (1.0, 
 SPIN_FRICTIONS = (0.6, 0.62, 0.65, 0.7, 0.75, 0.8, 0.9, 1.0)
 
 
-def run_spin(v: float, w: float, cfg: MPCControllerConfig, seconds: float = 3.5) -> int:
-    """Falls of len(SPIN_FRICTIONS) envs on a world-frame straight line at ``v`` m/s, the body yawing at ``w`` rad/s."""
+def run_spin(v: float, w: float, cfg: MPCControllerConfig, seconds: float = 3.5) -> tuple[int, float]:
+    """Falls of len(SPIN_FRICTIONS) envs on a world-frame straight line (+x) at ``v`` m/s, the body yawing at ``w``
+    rad/s, and the largest sideways drift [m] of an env that stayed up."""
     from smoothturn.sim import Randomization
 
     B = len(SPIN_FRICTIONS)
@@ -129,10 +131,12 @@ def run_spin(v: float, w: float, cfg: MPCControllerConfig, seconds: float = 3.5)
     ctrl.reset(None, cm, st)
     ctrl.set_planner(TwistReference(v, 0.0, w, ramp=0.75, frame="world"))
     fell = np.zeros(B, dtype=bool)
+    drift = np.zeros(B)
     for _ in range(int(round(seconds / ctrl.control_dt))):
         st = sim.step(ctrl.act(st, cm))
         fell |= st.fallen
-    return int(fell.sum())
+        drift = np.maximum(drift, np.abs(st.base_pos_w[:, 1]))
+    return int(fell.sum()), float(drift[~fell].max(initial=0.0))
 
 
 def bench_spin(variant: dict | None = None) -> dict:
@@ -142,12 +146,14 @@ def bench_spin(variant: dict | None = None) -> dict:
     if variant is not None:
         configs.append(("--variant", variant_config(variant)))
     out = {}
-    print(f"straight line, body yawing (world-frame twist, 3.5 s, {len(SPIN_FRICTIONS)} floors μ 0.6–1.0): falls")
+    print(f"straight line, body yawing (world-frame twist, 3.5 s, {len(SPIN_FRICTIONS)} floors μ 0.6–1.0): "
+          "falls, largest sideways drift")
     for v, w in SPIN_CASES:
-        falls = {label: run_spin(v, w, cfg) for label, cfg in configs}
-        out[f"{v}_{w}"] = dict(speed=v, yaw_rate=w, falls=falls)
+        res = {label: run_spin(v, w, cfg) for label, cfg in configs}
+        out[f"{v}_{w}"] = dict(speed=v, yaw_rate=w, falls={k: n for k, (n, _) in res.items()},
+                               drift_m={k: d for k, (_, d) in res.items()})
         print(f"  {v:.1f} m/s, {w:.1f} rad/s (v·ω {v * w:.2f}): "
-              + "; ".join(f"{label} {n} / {len(SPIN_FRICTIONS)}" for label, n in falls.items()))
+              + "; ".join(f"{label} {n} / {len(SPIN_FRICTIONS)}, {d:.2f} m" for label, (n, d) in res.items()))
     return out
 
 
@@ -262,7 +268,7 @@ def bench_cross_track(episodes: int) -> dict:
 
 
 #: (controller, track, episode, thresholds) of hard grid episodes for ``--falls``: sharp corners at full
-#: acceleration on low-friction floors, where a lower height weight lets the base rise and the robot fall
+#: acceleration on low-friction floors, where a lower height weight lets the base rise (``--falls``)
 HARD_EPISODES = (("mpc", "60cw", 34, "0.2,30,0.5,60"), ("mpc", "150zigzag", 28, "0.1,5,0.5,60"),
                  ("mpc-stop", "120zigzag", 10, "0.1,5,0.5,60"), ("mpc-stop", "150zigzag", 15, "0.2,30,0.5,60"),
                  ("mpc-stop", "150zigzag", 39, "0.2,30,0.5,60"), ("mpc-stop", "90ccw", 59, "0.1,5,0.5,60"))

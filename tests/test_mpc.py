@@ -352,8 +352,8 @@ def test_trots_straight_while_the_body_spins():
 @pytest.mark.slow
 def test_base_stays_low_when_accelerating_hard():
     """60cw episode 34 of the eval (floor μ 0.86) accelerates to ~2.7 m/s at 5 m/s². The diamond cone
-    then needs f_z near m g for the push, and a low height weight lets the base rise toward 0.41 m
-    (legs near straight) and the robot fall; with the shipped weight it stays below 0.375 m."""
+    then needs f_z near m g for the push; a height weight of 200 lets the base rise to 0.39–0.41 m (legs
+    near straight; it falls without the cross-track feedback), the shipped 500 keeps it below 0.375 m."""
     from smoothturn.eval.runner import EpisodeBatch
     from smoothturn.task import Thresholds
     from smoothturn.tracks import load_track

@@ -83,8 +83,8 @@ class MPCConfig:
     fz_max: float = 180.0  #: maximum normal force [N]
     #: state weights for (roll, pitch, yaw, x, y, z, ωx, ωy, ωz, vx, vy, vz). The height weight is
     #: high because at 5 m/s² the diamond cone needs f_z ≥ m a / μ ≈ 0.93 m g: tracking the
-    #: acceleration pushes the base up, and a lower weight lets it rise until the legs are near
-    #: straight and the robot falls (``benchmarks/bench_mpc.py --falls`` measures the peak height).
+    #: acceleration pushes the base up; with a weight of 200 it rises to ~0.40 m (legs near straight)
+    #: on hard grid episodes, which then fall without the cross-track feedback (``bench_mpc.py --falls``).
     q_weights: tuple = (50.0, 50.0, 30.0, 40.0, 40.0, 500.0, 1.0, 1.0, 1.0, 20.0, 20.0, 1.0)
     alpha: float = 1e-5  #: force regularization
     #: proxsuite absolute tolerance (primal residual in N): with H's eigenvalues spanning 1e-5…5,
