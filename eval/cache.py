@@ -12,6 +12,7 @@ import inspect
 import json
 import re
 import warnings
+import zipfile
 from dataclasses import asdict, replace
 from importlib.metadata import PackageNotFoundError, version
 from pathlib import Path
@@ -112,11 +113,12 @@ def jsonable(x):
     return x
 
 
-def cell_dirname(label: str, key: dict) -> str:
-    """``<label>__<track>__<thresholds>[__<axis>=<level>]__<digest of the key>``."""
+def cell_dirname(name: str, key: dict) -> str:
+    """``<name>__<track>__<thresholds>[__<axis>=<level>]__<digest of the key>``: the folder of a cell
+    of controller ``name`` (a spec or an instance's name; the digest tells same-named ones apart)."""
     digest = hashlib.sha256(json.dumps(key, sort_keys=True).encode()).hexdigest()[:12]
     th_s = "-".join(threshold_key(key["thresholds"]))
-    slug = re.sub(r"[^A-Za-z0-9._-]+", "-", f"{label}__{key['track']['name']}__{th_s}")[:80]
+    slug = re.sub(r"[^A-Za-z0-9._-]+", "-", f"{name}__{key['track']['name']}__{th_s}")[:80]
     if "perturb" in key:
         slug += re.sub(r"[^A-Za-z0-9._=-]+", "-", f"__{key['perturb']['axis']}={key['perturb']['level']:g}")
     return f"{slug}__{digest}"
@@ -173,7 +175,7 @@ def _read_cell(d: Path, key: dict) -> CellResult:
     try:
         with np.load(d / "traj.npz") as z:
             trajs = {int(k[2:]): z[k] for k in z.files}
-    except (OSError, ValueError, EOFError) as exc:
+    except (OSError, ValueError, EOFError, KeyError, zipfile.BadZipFile) as exc:
         raise _Damaged(f"has an unreadable traj.npz ({type(exc).__name__})") from None
     if sorted(trajs) != list(range(min(NUM_TRAJECTORIES, episodes))):
         raise _Damaged("has a traj.npz without its trajectories")

@@ -218,7 +218,8 @@ def controller_entries(controllers: list, episodes: int | None, sim_config: SimC
         label = c if isinstance(c, str) else (getattr(ctrl, "label", None) or ctrl.name)
         decimation_for(ctrl.control_dt, sim_config.dt, label)
         n = int(episodes) if episodes is not None else default_episodes(ctrl)
-        entries.append(Entry(label, c, ctrl, controller_identity(c, ctrl), n))
+        name = c if isinstance(c, str) else ctrl.name
+        entries.append(Entry(label, name, c, ctrl, controller_identity(c, ctrl), n))
     groups = defaultdict(list)
     for e in entries:
         groups[e.label].append(e)
@@ -266,7 +267,7 @@ def _plan_keys_and_reuse(plan: list[CellPlan], seed, sim_config, rand, versions,
                          rand, c.perturbation, versions)
         if out is None:
             continue
-        c.cell_dir = out / "cells" / cell_dirname(c.entry.label, c.key)
+        c.cell_dir = out / "cells" / cell_dirname(c.entry.name, c.key)
         cell = None if fresh else load_cell(c.cell_dir, c.key)
         if cell is not None:
             cell.perturbation = c.perturbation

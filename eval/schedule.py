@@ -33,9 +33,10 @@ THREADS_ENV = "SMOOTHTURN_THREADS"
 class Entry:
     """One controller of an evaluation: its table label (unique in the evaluation), its spec or
     instance, the instance built from it up front, what its cells' keys hold about it, and its
-    episodes per cell."""
+    episodes per cell. ``name`` (the spec, or the instance's name) names its cell folders."""
 
     label: str
+    name: str
     spec: str | Controller
     probe: Controller
     identity: dict

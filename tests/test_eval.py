@@ -352,12 +352,30 @@ def test_play_video_or_clear_gl_message(tmp_path, monkeypatch):
         m.setattr(mujoco, "Renderer", no_gl)
         with pytest.raises(RenderError, match="MUJOCO_GL"):
             play("stand", paper_track("60cw"), Thresholds.parse(TH), time_limit=0.1, video=str(tmp_path / "a.gif"))
-    try:
-        rec = play("stand", paper_track("60cw"), Thresholds.parse(TH), time_limit=0.2,
-                   video=str(tmp_path / "b.gif"), width=64, height=48, fps=10)
-    except RenderError as exc:
-        pytest.skip(f"no GL backend here: {exc}")
-    assert rec["outcome"] == "timeout" and (tmp_path / "b.gif").stat().st_size > 0
+
+
+def _headless_env() -> dict:
+    """This process's environment without a display or a chosen GL backend (as on a fresh server)."""
+    return {k: v for k, v in os.environ.items() if k not in ("MUJOCO_GL", "PYOPENGL_PLATFORM", "DISPLAY",
+                                                             "WAYLAND_DISPLAY")}
+
+
+@pytest.mark.slow
+def test_play_video_picks_a_headless_backend_itself(tmp_path):
+    """`smoothturn play --video` with MUJOCO_GL unset and no display: EGL where it loads, else OSMesa."""
+    probe = subprocess.run([sys.executable, "-c", "from smoothturn.gl import choose_backend; print(choose_backend())"],
+                           capture_output=True, text=True, timeout=60, env=_headless_env())
+    backend = probe.stdout.strip()
+    if backend == "None":
+        pytest.skip("neither EGL nor OSMesa loads here")
+    video = tmp_path / "v.gif"
+    code = (f"import sys; from smoothturn.cli import main; sys.exit(main(['play', '--controller', 'stand', "
+            f"'--track', '60cw', '--time-limit', '0.2', '--video', {str(video)!r}, '--width', '64', '--height', "
+            f"'48', '--fps', '10']))")
+    out = subprocess.run([sys.executable, "-c", code], cwd=tmp_path, capture_output=True, text=True, timeout=300,
+                         env=_headless_env())
+    assert out.returncode == 0, (backend, out.stderr)
+    assert "video written to" in out.stdout and video.stat().st_size > 1000
 
 
 def test_render_model_adds_display_only_and_steps_like_the_physics_model():
@@ -388,7 +406,7 @@ def test_render_model_adds_display_only_and_steps_like_the_physics_model():
     contacts = 0
     for _ in range(300):  # 1.5 s on noisy PD targets (kp 25): foot contacts, sagging, a fall
         ctrl = 25.0 * (go2.DEFAULT_JOINT_POS + 0.1 * rng.standard_normal(12))
-        for m, d in zip((phys, vis), datas):
+        for m, d in zip((phys, vis), datas, strict=True):
             d.ctrl[:] = ctrl
             mujoco.mj_step(m, d)
         contacts += datas[0].ncon
@@ -424,8 +442,11 @@ def test_osmesa_without_its_library_is_one_clear_line(tmp_path):
     assert "apt-get install libosmesa6" in out.stderr and "Traceback" not in out.stderr
 
 
-def test_play_video_shows_robot_goals_and_floor(tmp_path):
-    """With MUJOCO_GL=osmesa (skipped where libosmesa6 is missing): frames of the textured scene."""
+@pytest.mark.slow
+@pytest.mark.parametrize("backend", ["egl", "osmesa"])
+def test_play_video_shows_robot_goals_and_floor(tmp_path, backend):
+    """With MUJOCO_GL=egl and =osmesa (each skipped where its library is missing): frames of the
+    textured scene."""
     video = tmp_path / "v.gif"
     code = ("from smoothturn.eval.render import play, RenderError\n"
             "from smoothturn.tracks import paper_track\nfrom smoothturn.task import Thresholds\n"
@@ -433,7 +454,8 @@ def test_play_video_shows_robot_goals_and_floor(tmp_path):
             f"    play('stand', paper_track('60cw'), Thresholds.parse('{TH}'), time_limit=0.2, video={str(video)!r},"
             " width=160, height=120, fps=10)\n"
             "except RenderError as exc:\n    print('SKIP', exc)\n")
-    out = _run_python(code, tmp_path, MUJOCO_GL="osmesa")
+    out = subprocess.run([sys.executable, "-c", code], cwd=tmp_path, capture_output=True, text=True, timeout=300,
+                         env={**_headless_env(), "MUJOCO_GL": backend})
     assert out.returncode == 0, out.stderr
     if out.stdout.startswith("SKIP"):
         pytest.skip(out.stdout)
@@ -465,6 +487,7 @@ def test_progress_estimate_weights_episodes_by_measured_controller_cost():
     bar.close()
 
 
+@pytest.mark.slow
 def test_expensive_cells_split_into_episode_chunks_with_the_same_numbers():
     from smoothturn.eval.schedule import chunk_counts
     assert chunk_counts([1.0, 4.0], [64, 64], 2, [16, 16]) == [1, 2]  # the expensive cell gets both workers

@@ -1,5 +1,6 @@
 """Perturbations (eval/perturb.py), effort metrics (eval/effort.py), ``smoothturn stress`` and the Ray backend."""
 import json
+from dataclasses import fields
 
 import mujoco
 import numpy as np
@@ -7,7 +8,7 @@ import pytest
 
 from smoothturn import cli, go2
 from smoothturn.controllers import Stand
-from smoothturn.eval import evaluate
+from smoothturn.eval import EpisodeBatch, evaluate
 from smoothturn.eval.effort import EffortMeter, cost_of_transport, positive_work
 from smoothturn.eval.perturb import (
     AXES,
@@ -17,8 +18,7 @@ from smoothturn.eval.perturb import (
     parse_levels,
     push_schedule,
 )
-from smoothturn.eval import EpisodeBatch
-from smoothturn.sim import MotorCommand, Randomization, SimConfig, Simulation
+from smoothturn.sim import MotorCommand, Randomization, RobotState, SimConfig, Simulation
 from smoothturn.task import Thresholds
 from smoothturn.tracks import paper_track
 
@@ -106,6 +106,7 @@ def test_push_changes_trunk_velocity_by_the_asked_amount():
     assert b.layer.pushes_done[0][0][0] == pytest.approx(times[0])
 
 
+@pytest.mark.slow
 def test_same_seed_same_pushes_for_two_controllers_and_levels():
     a = _batch(Perturbation("push", 1.0), Stand(), episodes=[3, 4], time_limit=10.0).run()
     from smoothturn.controllers import make
@@ -203,10 +204,19 @@ def test_noise_is_bounded_seeded_and_only_on_what_the_controller_reads():
     assert np.abs(seen.joint_vel - s.joint_vel).max() <= 2.0 * 1.5 + 1e-12
     assert np.allclose(np.linalg.norm(seen.projected_gravity_b, axis=1), 1.0)
     assert np.array_equal(seen.joint_pos, c.seen.joint_pos)  # same seed → same noise
-    b.step()
-    assert np.array_equal(b.state.time, c.sim.step(_stand_cmd(2)).time)
+    # Stand's command ignores what it reads, so the physics under noise is the plain physics to the
+    # bit: the noise reaches the controller's view only, never the simulated robot.
+    plain = _batch(None)
+    for _ in range(10):
+        b.step()
+        plain.step()
+    for f in fields(RobotState):
+        np.testing.assert_array_equal(getattr(b.state, f.name), getattr(plain.state, f.name), err_msg=f.name)
+    assert not np.array_equal(b.seen.joint_pos, b.state.joint_pos)  # the view is still noisy
+    assert not np.array_equal(b.seen.base_ang_vel_b, b.state.base_ang_vel_b)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("axis", list(AXES))
 def test_neutral_level_is_the_plain_evaluation_and_others_are_not(axis):
     kw = dict(controllers=["smoothturn"], tracks=["90ccw"], thresholds=["0.2,30,0.5,60"], episodes=3, **FAST)
@@ -259,6 +269,8 @@ def test_positive_work_and_cot_of_a_constant_force_move_match_hand_computation()
 
 
 def test_meter_torques_are_the_ones_mujoco_applies():
+    """Replay the step in MuJoCo from the same state and controls, one physics step at a time: the
+    meter's torque of each step is MuJoCo's own joint actuator force of that step."""
     sim = Simulation(2, SimConfig(nthread=1), Randomization.evaluation(), seed=3)
     sim.reset()
     meter = EffortMeter(sim)
@@ -266,13 +278,21 @@ def test_meter_torques_are_the_ones_mujoco_applies():
                           tau=np.full((2, 12), 30.0))  # large enough to saturate some joints
     start = sim.state.copy()
     meter.step(sim.step, cmd, np.ones(2, dtype=bool))
+    dec = sim.config.decimation
+    assert meter.last_tau.shape == (2, dec, 12)
     d = mujoco.MjData(sim.model)
     for i in range(2):
         mujoco.mj_setState(sim.models[i], d, start[i], mujoco.mjtState.mjSTATE_FULLPHYSICS)
-        d.ctrl[:] = cmd.kp[i] * (cmd.q[i] - sim.joint_offset[i]) + cmd.tau[i]
-        mujoco.mj_forward(sim.models[i], d)
-        assert np.allclose(meter.last_tau[i, 0], d.qfrc_actuator[6:], atol=1e-9)
-    assert meter.peak.max() == pytest.approx(1.0)  # saturated
+        d.ctrl[:] = sim._ctrl[i, 0]  # the controls the simulation handed MuJoCo
+        for k in range(dec):
+            mujoco.mj_step(sim.models[i], d)  # qfrc_actuator: the force applied during this step
+            np.testing.assert_allclose(meter.last_tau[i, k], d.qfrc_actuator[6:], rtol=0, atol=1e-9)
+        replay = np.empty_like(start[i])
+        mujoco.mj_getState(sim.models[i], d, replay, mujoco.mjtState.mjSTATE_FULLPHYSICS)
+        # the replay is the step that ran (to rounding: the rollout's solver warm start is not in the state)
+        np.testing.assert_allclose(replay, sim.state[i], rtol=0, atol=1e-9)
+    assert np.any(np.abs(meter.last_tau) >= meter.limit[:, None] - 1e-9)  # some joints saturated
+    assert meter.peak.max() == pytest.approx(1.0)
     assert np.all(meter.work > 0)
 
 
@@ -317,6 +337,7 @@ def test_stress_writes_json_table_plot_and_resumes(tmp_path, monkeypatch, capsys
 # --------------------------------------------------------------------------- Ray backend
 
 
+@pytest.mark.slow
 def test_ray_backend_gives_the_local_rows_and_resumes(tmp_path):
     ray = pytest.importorskip("ray")
     kw = dict(controllers=["smoothturn", "stand"], tracks=["90ccw"], thresholds=["0.2,30,0.5,60"], episodes=4,
