@@ -1,7 +1,7 @@
 """Learned policies as controllers: ``smoothturn`` and ``baseline`` (batched, TorchScript).
 
 A policy directory holds ``policy.pt`` (TorchScript: observation → action, normalizer inside) and
-``policy.json`` (:class:`smoothturn.rl.policy_meta.PolicyMeta`, written by ``smoothturn train``:
+``policy.json`` (:class:`smoothturn.policy_meta.PolicyMeta`, written by ``smoothturn train``:
 observation layout, n, gains, action scale, default joint positions, training thresholds), and
 ``policy.onnx`` (the same network for ONNX runtimes; :mod:`smoothturn.rl.export`). The shipped
 ones live in ``assets/policies/<name>/`` (package data: ``smoothturn/assets/policies/<name>/`` once
@@ -15,8 +15,8 @@ from pathlib import Path
 
 import numpy as np
 
-from smoothturn.rl import obs as obs_mod
-from smoothturn.rl.policy_meta import META_FILE, PolicyLoadError, PolicyMeta, read_policy_dir
+from smoothturn import obs as obs_mod
+from smoothturn.policy_meta import META_FILE, PolicyLoadError, PolicyMeta, read_policy_dir
 from smoothturn.sim import MotorCommand, RobotState
 
 from .base import Commands, Controller, register
@@ -31,7 +31,7 @@ ASSETS = Path(__file__).resolve().parent.parent / "assets" / "policies"
 
 
 class PolicyController(Controller):
-    """Runs an exported policy on B envs at once (50 Hz; PD gains and action scale of :mod:`smoothturn.rl.obs`)."""
+    """Runs an exported policy on B envs at once (50 Hz; PD gains and action scale of :mod:`smoothturn.obs`)."""
 
     batched = True
 
@@ -78,7 +78,7 @@ class PolicyController(Controller):
         self._last_contact[env_ids] = state.foot_contact[env_ids]
 
     def observation(self, state: RobotState, commands: Commands) -> np.ndarray:
-        """The policy's ``(B, 47 + 3n)`` observation (see :mod:`smoothturn.rl.obs`)."""
+        """The policy's ``(B, 47 + 3n)`` observation (see :mod:`smoothturn.obs`)."""
         self._ensure(state.num_envs)
         contact = obs_mod.filtered_contact(state.foot_contact, self._last_contact)
         t_left = None

@@ -9,9 +9,9 @@ import pytest
 import torch
 
 from smoothturn import go2
+from smoothturn import obs as obs_mod
 from smoothturn.controllers import Commands
 from smoothturn.controllers.policy import PolicyController, PolicyLoadError
-from smoothturn.rl import obs as obs_mod
 from smoothturn.rl.env import EnvConfig, NavEnv
 from smoothturn.rl.train import PPOConfig, train
 
@@ -514,7 +514,7 @@ def test_a_policy_file_for_another_contract_is_refused(tmp_path, key, value, mes
 
 def test_policy_meta_round_trips_the_shipped_files_unchanged():
     from smoothturn.controllers.policy import ASSETS
-    from smoothturn.rl.policy_meta import PolicyMeta
+    from smoothturn.policy_meta import PolicyMeta
 
     for name in ("smoothturn", "baseline"):
         text = (ASSETS / name / "policy.json").read_text()

@@ -4,7 +4,7 @@ One control step, top to bottom (:meth:`NavEnv.step`): action → joint targets 
 → ``Simulation.step`` (decimation 4 at dt 0.005: 50 Hz) → goal tracker update (reach conditions)
 → reward terms (:mod:`smoothturn.rl.rewards`, weights and parameters in ``EnvConfig.rewards``) → terminations
 (falls) and timeouts → resets with fresh goals from the sampler at the curriculum's level →
-observations (:mod:`smoothturn.rl.obs`).
+observations (:mod:`smoothturn.obs`).
 """
 from __future__ import annotations
 
@@ -18,7 +18,7 @@ import torch
 from tensordict import TensorDict
 
 from smoothturn import go2
-from smoothturn.rl import obs as obs_mod
+from smoothturn import obs as obs_mod
 from smoothturn.rl.rewards import BASELINE_REWARDS, SMOOTHTURN_REWARDS, RewardContext, RewardTerm, seq
 from smoothturn.sim import Randomization, RobotState, SimConfig, Simulation
 from smoothturn.task import (
@@ -54,7 +54,7 @@ class EnvConfig:
     curriculum_every: int = 24  #: control steps between curriculum updates
     sim: SimConfig = SimConfig(nthread=0)
     randomization: Randomization = field(default_factory=Randomization.training)
-    obs_noise: bool = True  #: ABS/legged_gym uniform noise on the actor observation (smoothturn.rl.obs)
+    obs_noise: bool = True  #: ABS/legged_gym uniform noise on the actor observation (smoothturn.obs)
     #: The remaining-time input in the actor's observation (the paper's). False: only the critic
     #: sees it (as a privileged input), so the policy's actions cannot depend on the time limit.
     actor_time_left: bool = True

@@ -4,7 +4,7 @@ The ONNX model is the TorchScript policy's network, observation normalizer insid
 input and output as ``policy.pt``:
 
 - input ``obs``: float32 ``(B, obs_dim)``, the observation of ``policy.json``'s ``obs_layout``
-  (:mod:`smoothturn.rl.obs`; 47 + 3n floats), B dynamic;
+  (:mod:`smoothturn.obs`; 47 + 3n floats), B dynamic;
 - output ``actions``: float32 ``(B, 12)``, unscaled, joint order ``go2.JOINT_NAMES``; the PD target
   is ``default_joint_pos + action_scale · clip(a, ±action_clip)`` (kp, kd in ``policy.json``).
 
@@ -29,7 +29,7 @@ import torch
 from torch import nn
 
 from smoothturn.fileio import atomic_path
-from smoothturn.rl.policy_meta import PolicyMeta, read_policy_dir
+from smoothturn.policy_meta import PolicyMeta, read_policy_dir
 
 ONNX_INPUT, ONNX_OUTPUT = "obs", "actions"
 OPSET = 18

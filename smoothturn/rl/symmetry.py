@@ -4,14 +4,14 @@ The Go2 and the task are symmetric about the base's x-z plane: a mirrored state 
 goals calls for the mirrored action. With augmentation on, every PPO mini-batch also carries the
 mirrored copy of each sample (rsl-rl's ``Symmetry`` extension; Mittal et al., ICRA 2024), so the
 policy learns left and right turns from the same experience. How each observation term mirrors is
-part of its entry in :mod:`smoothturn.rl.obs`.
+part of its entry in :mod:`smoothturn.obs`.
 """
 from __future__ import annotations
 
 import torch
 from tensordict import TensorDict
 
-from smoothturn.rl import obs as obs_mod
+from smoothturn import obs as obs_mod
 
 
 def _mirror(x: torch.Tensor, perm_sign) -> torch.Tensor:

@@ -33,11 +33,11 @@ import numpy as np
 import torch
 from rsl_rl.runners import OnPolicyRunner
 
+from smoothturn import obs as obs_mod
 from smoothturn.fileio import atomic_path
-from smoothturn.rl import obs as obs_mod
+from smoothturn.policy_meta import PolicyMeta
 from smoothturn.rl.env import EnvConfig, NavEnv
 from smoothturn.rl.export import export_onnx
-from smoothturn.rl.policy_meta import PolicyMeta
 
 
 @dataclass(frozen=True)

@@ -2,7 +2,7 @@
 read by the policy controller (:mod:`smoothturn.controllers.policy`).
 
 :class:`PolicyMeta` is the one definition of what the file holds: the observation contract
-(:mod:`smoothturn.rl.obs`: version, layout, size, scales), the actuation contract (PD gains, action
+(:mod:`smoothturn.obs`: version, layout, size, scales), the actuation contract (PD gains, action
 scale and clip, default joint pose, control period), the training task (N, n, episode length,
 thresholds) and free-form provenance (iterations, samples, seed, ...). :meth:`PolicyMeta.from_json`
 refuses a file that is malformed; :meth:`PolicyMeta.check_compatible` refuses one made for another
@@ -19,8 +19,8 @@ from typing import Any
 import numpy as np
 
 from smoothturn import go2
+from smoothturn import obs as obs_mod
 from smoothturn.fileio import write_text_atomic
-from smoothturn.rl import obs as obs_mod
 from smoothturn.task import Thresholds
 
 POLICY_FILE, META_FILE = "policy.pt", "policy.json"
@@ -130,11 +130,11 @@ class PolicyMeta:
 
     def check_compatible(self, where: str = META_FILE) -> None:
         """Raise :class:`PolicyLoadError` unless this policy reads this code's observation
-        (:mod:`smoothturn.rl.obs`) and acts through its PD law (gains, action scale, default pose)."""
+        (:mod:`smoothturn.obs`) and acts through its PD law (gains, action scale, default pose)."""
         fix = "retrain the policy, or use the smoothturn version it was trained with"
         if self.obs_version != obs_mod.OBS_VERSION:
             raise PolicyLoadError(f"{where}: observation version {self.obs_version}, this controller reads version "
-                                  f"{obs_mod.OBS_VERSION} (smoothturn.rl.obs); {fix}")
+                                  f"{obs_mod.OBS_VERSION} (smoothturn.obs); {fix}")
         want = tuple(obs_mod.layout(self.n_lookahead, self.time_left))
         if self.obs_layout != want:
             raise PolicyLoadError(f"{where}: observation layout {[list(x) for x in self.obs_layout]} does not match "
