@@ -3,13 +3,14 @@
 Submodules: :mod:`.srb` (the single-rigid-body condensed QP: its CasADi definition and the batched
 numpy condensing), :mod:`.solver` (B envs' QPs solved by proxsuite, with fallbacks), :mod:`.gait`
 (trot scheduler), :mod:`.swing` (Raibert footholds, swing trajectories), :mod:`.horizon` (the MPC's
-reference from a planner), :mod:`.controller` (:class:`MPCController`), :mod:`.reference` (a
-constant-twist reference for tests and benchmarks).
+reference from a planner), :mod:`.config` (:class:`MPCControllerConfig`), :mod:`.controller`
+(:class:`MPCController`), :mod:`.reference` (a constant-twist reference for tests and benchmarks).
 """
 from smoothturn.kinematics import LegKinematics
 
 from ..base import register
-from .controller import MPCController, MPCControllerConfig, mpc_planner_config
+from .config import MPCControllerConfig, mpc_planner_config
+from .controller import MPCController
 from .gait import GaitConfig, GaitScheduler
 from .solver import BatchedConvexMPC
 from .srb import MPCConfig, build_qp_function, condense_batch, friction_pyramid

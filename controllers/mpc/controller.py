@@ -37,75 +37,25 @@ All are counted per env in :meth:`MPCController.episode_events`.
 """
 from __future__ import annotations
 
-from dataclasses import dataclass, field
-
 import numpy as np
 
 from smoothturn import go2
 from smoothturn.geometry import rpy_from_matrix, wrap_to_pi
 from smoothturn.kinematics import LegKinematics
-from smoothturn.planners import LookaheadPlanner, PlannerConfig, PlannerLimits, StopAndGoPlanner
+from smoothturn.planners import LookaheadPlanner, StopAndGoPlanner
 from smoothturn.sim import MotorCommand, RobotState
 
 from ..base import Commands, Controller, config_fingerprint
-from .gait import GaitConfig, GaitScheduler
+from .config import MPCControllerConfig
+from .gait import GaitScheduler
 from .horizon import horizon_reference
 from .solver import BatchedConvexMPC
-from .srb import MPCConfig
-from .swing import SwingConfig, raibert_foothold, swing_point
+from .swing import raibert_foothold, swing_point
 
 #: PD stand command gains of the fallbacks [N·m/rad, N·m·s/rad]
 STAND_KP, STAND_KD = go2.STAND_KP, go2.STAND_KD
 _COUNTERS = ("mpc_solves", "qp_failures", "qp_fallback_shift", "qp_fallback_static", "planner_errors",
              "controller_errors", "fallen_stand")
-
-
-def mpc_planner_config() -> PlannerConfig:
-    """The reference planner of ``mpc`` and ``mpc-stop`` (``MPCControllerConfig.planner``).
-
-    Planar speed 3 m/s, acceleration 5 m/s² (the trot reaches ~4; replans absorb the lag), yaw rate
-    3 rad/s and yaw acceleration 8 rad/s² (12 fell on random six-goal tracks), jerks 6× the
-    accelerations; corner speeds scale with 3 m/s; a missed goal is replanned to a stop 0.15 s
-    after its pass time; the last goal is passed moving, at rest 1 m beyond it (the task ends at
-    the last goal, so braking to rest on it only costs time; ``mpc-stop`` stops at every goal).
-    The step and horizon are the MPC's (the controller samples at ``MPCConfig.dt`` anyway).
-    """
-    limits = PlannerLimits(v_max=3.0, a_max=5.0, j_max=30.0, yaw_rate_max=3.0, yaw_acc_max=8.0, yaw_jerk_max=48.0)
-    return PlannerConfig(limits=limits, dt=0.025, horizon_steps=12, corner_speed_max=3.0, miss_grace=0.15,
-                         run_out=1.0)
-
-
-@dataclass(frozen=True)
-class MPCControllerConfig:
-    """Settings of the convex-MPC controller."""
-
-    mpc: MPCConfig = field(default_factory=MPCConfig)
-    gait: GaitConfig = field(default_factory=GaitConfig)
-    swing: SwingConfig = field(default_factory=SwingConfig)
-    #: the reference planner's settings (``stop_and_go`` turns its lookahead off)
-    planner: PlannerConfig = field(default_factory=mpc_planner_config)
-    mpc_every: int = 5  #: act() calls per MPC solve (control_dt · mpc_every should equal mpc.dt)
-    base_height: float = 0.30  #: reference base height [m]
-    max_pos_error: float = 0.25  #: reference position clipped to this distance from the robot [m]
-    #: cross-track feedback [1/s] (:func:`.horizon.add_cross_track_feedback`): the velocity reference
-    #: gains this times the robot's offset from the reference across the reference velocity
-    cross_track_gain: float = 2.0
-    #: the yaw reference is the planner's yaw this many seconds ahead [s] (:mod:`.horizon`); a short
-    #: lead spreads a corner's spin over more of the next segment
-    yaw_preview: float = 0.15
-    #: the previewed yaw stops at the current goal's heading until that goal's pass time
-    preview_stops_at_goal: bool = True
-    always_trot: bool = False  #: never stand, even when the reference is at rest
-    #: MPC inertia = trunk inertia + this fraction of (composite − trunk). With the feet on the
-    #: ground the legs barely rotate with the trunk, so the full composite inertia (fraction 1)
-    #: overestimates the roll inertia ~7× and the MPC's roll loop oscillates at its own rate.
-    leg_inertia_fraction: float = 0.3
-    #: threads for the QPs of one MPC tick (0: all cores). 1: on a 2-core machine a second thread
-    #: makes a 64-env cell slower; the evaluation uses the cores with worker processes instead
-    qp_threads: int = 1
-    #: how the QPs of one tick are solved in parallel (:class:`.solver.BatchedConvexMPC`): ``"threads"``
-    #: (``solve_no_gil`` on a thread pool) or ``"batchqp"`` (``BatchQP`` + ``solve_in_parallel``)
-    qp_backend: str = "threads"
 
 
 def mpc_inertia(model, leg_inertia_fraction: float) -> np.ndarray:
@@ -130,10 +80,10 @@ class MPCController(Controller):
     #: episodes per cell of the default comparison (an MPC episode costs several policy episodes)
     default_episodes = 64
 
-    def __init__(self, cfg: MPCControllerConfig = MPCControllerConfig(), stop_and_go: bool = False,
-                 planner=None):
+    def __init__(self, cfg: MPCControllerConfig | None = None, stop_and_go: bool = False, planner=None):
         import pinocchio as pin
 
+        cfg = MPCControllerConfig() if cfg is None else cfg
         self.cfg = cfg
         self.stop_and_go = stop_and_go
         if stop_and_go:

@@ -14,14 +14,11 @@ optionally ``update`` and ``trajectory``) at t, t + dt, …, t + N dt and shapes
 """
 from __future__ import annotations
 
-from typing import TYPE_CHECKING
-
 import numpy as np
 
 from smoothturn.planners import LookaheadPlanner, Reference
 
-if TYPE_CHECKING:
-    from .controller import MPCControllerConfig
+from .config import MPCControllerConfig
 
 #: reference speeds below this get no cross-track feedback (no direction to be across) [m/s]
 CROSS_TRACK_MIN_SPEED = 0.3
