@@ -31,6 +31,10 @@ def add_cli(sub) -> None:
     p.add_argument("--threshold-mix", default=None, metavar="SETTING[;SETTING...]",
                    help="extra threshold settings ('XY,YAW_DEG,XY_STOP,YAW_STOP_DEG' separated by ';'); each "
                         "episode draws its thresholds uniformly from --thresholds and these (default: none)")
+    p.add_argument("--probe-minutes", type=float, default=5.0, metavar="MINUTES",
+                   help="evaluate the current policy on the paper's four tracks every MINUTES of wall time "
+                        "(progress.csv columns time_/fr_/sr_<track>, TensorBoard, training_curve.png; 0 = never)")
+    p.add_argument("--probe-episodes", type=int, default=16, metavar="N", help="episodes per track of each probe")
     p.set_defaults(func=_cli)
 
     e = sub.add_parser("export", help="write POLICY_DIR/policy.onnx from its policy.pt (ONNX export)",
@@ -109,6 +113,7 @@ def _merge(base: dict, over: dict) -> dict:
 
 def _cli(args) -> int:
     from smoothturn.errors import UserError
+    from smoothturn.rl.probe import ProbeConfig
     from smoothturn.rl.train import PPOConfig, train
     from smoothturn.task import Thresholds
 
@@ -135,10 +140,11 @@ def _cli(args) -> int:
     out = args.out or f"runs/{task}"
     try:
         ppo = PPOConfig.from_dict(ppo_d)
+        probe = ProbeConfig(every_minutes=args.probe_minutes, episodes=args.probe_episodes)
         summary = train(task, out, num_envs=run["num_envs"], iterations=run["iterations"], seed=run["seed"],
                         resume=args.resume, ppo=ppo, nthread=args.threads, torch_threads=args.torch_threads,
                         max_minutes=args.max_minutes, env_overrides=overrides,
-                        print_fn=lambda s: print(s, flush=True))
+                        print_fn=lambda s: print(s, flush=True), probe=probe)
     except (FileNotFoundError, ValueError) as exc:
         raise UserError(str(exc)) from None
     print(f"done: {summary['iterations']} iterations, {summary['samples'] / 1e6:.2f} M samples, "

@@ -38,6 +38,8 @@ from smoothturn.fileio import atomic_path
 from smoothturn.policy_meta import PolicyMeta
 from smoothturn.rl.env import EnvConfig, NavEnv
 from smoothturn.rl.export import export_onnx
+from smoothturn.rl.probe import PAPER_TIMES_S, PROBE_FIELDS, ProbeConfig, run_probe
+from smoothturn.tracks import PAPER_TRACKS
 
 
 @dataclass(frozen=True)
@@ -98,7 +100,7 @@ class StopTraining(Exception):
 
 
 PROGRESS_FIELDS = ["iteration", "samples", "wall_time", "samples_per_s", "mean_reward", "episode_length",
-                   "goal_success", "fall_rate", "curriculum_c", "physics_s", "env_s", "update_s"]
+                   "goal_success", "fall_rate", "curriculum_c", "physics_s", "env_s", "update_s", *PROBE_FIELDS]
 
 
 def _wrap_logger(logger, runner: TrainingRunner, print_fn, max_minutes: float | None) -> None:
@@ -133,9 +135,11 @@ class TrainingRunner(OnPolicyRunner):
     wall-clock counters and the env configuration, and whose iterations write ``progress.csv``."""
 
     def __init__(self, env: NavEnv, ppo: PPOConfig, out_dir: Path, print_fn=print,
-                 max_minutes: float | None = None):
+                 max_minutes: float | None = None, probe: ProbeConfig | None = None):
         super().__init__(env, ppo.to_rsl_rl(), log_dir=str(out_dir), device="cpu")
         self.out_dir = Path(out_dir)
+        self.probe = probe if probe is not None and probe.enabled else None
+        self._next_probe_s: float | None = None  #: run wall time [s] of the next probe (set by open_csv)
         self.samples, self.wall0 = 0, 0.0
         self.t_start = time.time()
         self.stop_signal: int | None = None  #: set by SIGTERM/SIGHUP: stop (save, export) after this iteration
@@ -177,6 +181,9 @@ class TrainingRunner(OnPolicyRunner):
 
     def open_csv(self, resume_from: int | None) -> None:
         path = self.out_dir / "progress.csv"
+        if self.probe is not None:
+            every = self.probe.every_minutes * 60
+            self._next_probe_s = (self.wall_time() // every + 1) * every
         if resume_from is not None and path.exists():
             truncate_progress(path, resume_from)
             self._csv = path.open("a", newline="")
@@ -203,6 +210,7 @@ class TrainingRunner(OnPolicyRunner):
                "fall_rate": round(extras.get("Episode/fall", float("nan")), 3),
                "curriculum_c": round(self.env.curriculum.c, 3), "physics_s": round(phys, 2),
                "env_s": round(collect_time - phys, 2), "update_s": round(learn_time, 2)}
+        row.update(self.maybe_probe(it, print_fn))
         if self._csv is not None:  # open_csv() ran (train() opens it before learning)
             csv.DictWriter(self._csv, fieldnames=PROGRESS_FIELDS).writerow(row)
             self._csv.flush()
@@ -212,24 +220,50 @@ class TrainingRunner(OnPolicyRunner):
                  f"fall {row['fall_rate']:.3f} | c {self.env.curriculum.c:.2f} | "
                  f"std {float(action_std.detach().mean()):.2f}")
 
+    def maybe_probe(self, it: int, print_fn) -> dict:
+        """The track probe's columns (:mod:`smoothturn.rl.probe`) when its wall interval has passed, else ``{}``."""
+        if self.probe is None or self._next_probe_s is None or self.wall_time() < self._next_probe_s:
+            return {}
+        every = self.probe.every_minutes * 60
+        self._next_probe_s = (self.wall_time() // every + 1) * every
+        d = self.out_dir / "probe"
+        d.mkdir(exist_ok=True)
+        write_policy(d, self, self.env.cfg, {"iterations": it + 1, "samples": self.samples,
+                                             "wall_time_s": round(self.wall_time(), 1),
+                                             "curriculum_c": self.env.curriculum.c})
+        cols = run_probe(d, self.probe)
+        writer = self.logger.writer
+        for k, v in cols.items():
+            if writer is not None and v is not None and k != "probe_s":
+                writer.add_scalar(f"Track/{k}", v, it)
+        times = " ".join(f"{t} {cols[f'time_{t}'] or '-'}/{100 * (cols[f'fr_{t}'] or 0.0):.0f}%" for t in PAPER_TRACKS)
+        print_fn(f"probe at {self.wall_time() / 60:.1f} min ({self.probe.episodes} episodes, seed "
+                 f"{self.probe.seed}, time s / falls): {times} [{cols['probe_s']:.0f} s]")
+        return cols
 
 
-def make_runner(env: NavEnv, ppo: PPOConfig, out_dir: Path, print_fn=print, max_minutes: float | None = None):
+
+def make_runner(env: NavEnv, ppo: PPOConfig, out_dir: Path, print_fn=print, max_minutes: float | None = None,
+                probe: ProbeConfig | None = None):
     """A :class:`TrainingRunner` (rsl-rl's ``OnPolicyRunner``) writing to ``out_dir``."""
-    return TrainingRunner(env, ppo, out_dir, print_fn, max_minutes)
+    return TrainingRunner(env, ppo, out_dir, print_fn, max_minutes, probe)
 
 
 def export_policy(out_dir: Path, runner, env_cfg: EnvConfig, extra: dict) -> Path:
-    """TorchScript policy ``policy.pt`` (obs → action, normalizer inside; rsl-rl's export),
-    ``policy.json``, and from those ``policy.onnx`` (:func:`smoothturn.rl.export.export_onnx`,
+    """:func:`write_policy`, and from it ``policy.onnx`` (:func:`smoothturn.rl.export.export_onnx`,
     checked against the TorchScript)."""
+    write_policy(out_dir, runner, env_cfg, extra)
+    export_onnx(out_dir)
+    return out_dir / "policy.pt"
+
+
+def write_policy(out_dir: Path, runner, env_cfg: EnvConfig, extra: dict) -> None:
+    """TorchScript policy ``policy.pt`` (obs → action, normalizer inside; rsl-rl's export) and ``policy.json``."""
     runner.export_policy_to_jit(str(out_dir), "policy.pt")
     PolicyMeta.for_training(
         env_cfg.task, env_cfg.n_lookahead, env_cfg.num_goals, env_cfg.actor_time_left, env_cfg.sim.control_dt,
         env_cfg.action_clip, env_cfg.episode_length_s, env_cfg.thresholds, env_cfg.threshold_mix, **extra,
     ).write(out_dir)
-    export_onnx(out_dir)
-    return out_dir / "policy.pt"
 
 
 def export_checkpoint(run_dir: str | Path, checkpoint: str | Path, out_dir: str | Path) -> Path:
@@ -267,13 +301,15 @@ def truncate_progress(csv_path: Path, last_iteration: int) -> None:
     for r in rows:
         if int(r["iteration"]) <= last_iteration:
             keep[int(r["iteration"])] = r
-    with csv_path.open("w", newline="") as f:
-        w = csv.DictWriter(f, fieldnames=list(rows[0].keys()))
+    with csv_path.open("w", newline="") as f:  # today's columns: a run from before the probe gains them empty
+        w = csv.DictWriter(f, fieldnames=PROGRESS_FIELDS, restval="", extrasaction="ignore")
         w.writeheader()
         w.writerows(keep[k] for k in sorted(keep))
 
 
 def plot_curve(out_dir: Path) -> Path | None:
+    """``training_curve.png``: reward, goal success, curriculum and falls against samples, and the track
+    probe's times and fall rates (:mod:`smoothturn.rl.probe`) against wall minutes, beside the paper's times."""
     path = out_dir / "progress.csv"
     if not path.exists():
         return None
@@ -284,16 +320,33 @@ def plot_curve(out_dir: Path) -> Path | None:
     rows = list(csv.DictReader(path.open()))
     if not rows:
         return None
-    x = np.array([float(r["samples"]) for r in rows]) / 1e6
-    fig, axes = plt.subplots(2, 2, figsize=(10, 6), sharex=True)
-    for ax, key, label in zip(axes.flat, ("mean_reward", "goal_success", "curriculum_c", "fall_rate"),
+
+    def col(key: str) -> np.ndarray:
+        return np.array([float(r[key]) if r.get(key) not in (None, "", "nan") else np.nan for r in rows])
+
+    x = col("samples") / 1e6
+    fig, axes = plt.subplots(2, 3, figsize=(14, 6))
+    for ax, key, label in zip(axes.flat[[0, 1, 3, 4]], ("mean_reward", "goal_success", "curriculum_c", "fall_rate"),
                               ("mean episode reward", "goal success rate", "curriculum c", "fall rate"), strict=True):
-        y = np.array([float(r[key]) if r[key] not in ("", "nan") else np.nan for r in rows])
-        ax.plot(x, y)
+        ax.plot(x, col(key))
         ax.set_title(label)
-        ax.grid(alpha=0.3)
-    for ax in axes[1]:
         ax.set_xlabel("samples [M]")
+        ax.grid(alpha=0.3)
+    minutes = col("wall_time") / 60
+    ax_t, ax_f = axes[0, 2], axes[1, 2]
+    for k, track in enumerate(PAPER_TRACKS):
+        t = col(f"time_{track}")
+        has = np.isfinite(col(f"fr_{track}"))
+        line, = ax_t.plot(minutes[has], t[has], "o-", ms=3, label=track)
+        ax_t.axhline(PAPER_TIMES_S[k], color=line.get_color(), ls="--", lw=0.8)
+        ax_f.plot(minutes[has], col(f"fr_{track}")[has] * 100, "o-", ms=3, label=track)
+    ax_t.set_title("probe: track time (dashed: the paper's policy)")
+    ax_t.set_ylabel("mean time of successes [s]")
+    ax_f.set_title("probe: fall rate [%]")
+    for ax in (ax_t, ax_f):
+        ax.set_xlabel("wall time [min]")
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=7)
     fig.tight_layout()
     out = out_dir / "training_curve.png"
     fig.savefig(out, dpi=100)
@@ -303,14 +356,16 @@ def plot_curve(out_dir: Path) -> Path | None:
 
 def train(task: str, out_dir: str | Path, num_envs: int = 1024, iterations: int = 1000, seed: int = 0,
           resume: bool = False, ppo: PPOConfig = PPOConfig(), nthread: int = 0, torch_threads: int | None = None,
-          max_minutes: float | None = None, env_overrides: dict | None = None, print_fn=print) -> dict:
+          max_minutes: float | None = None, env_overrides: dict | None = None, print_fn=print,
+          probe: ProbeConfig | None = None) -> dict:
     """Train ``task`` ("smoothturn" | "baseline") for ``iterations`` more PPO iterations.
 
     ``env_overrides`` are :meth:`EnvConfig.from_dict` fields (N, n, thresholds, rewards, ...). The
     network's initial weights come from ``seed`` (``torch.manual_seed``), so the same command
     gives the same run. With ``resume`` the run continues from ``out_dir/checkpoint.pt`` (model,
     optimizer, curriculum, counters; at most one ``save_interval`` is lost after an interruption);
-    its env configuration must be the checkpoint's. Returns a summary dict.
+    its env configuration must be the checkpoint's. ``probe``: the periodic evaluation on the paper's
+    tracks (:mod:`smoothturn.rl.probe`; ``None``: none). Returns a summary dict.
     """
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
@@ -329,7 +384,7 @@ def train(task: str, out_dir: str | Path, num_envs: int = 1024, iterations: int 
         _check_same_config(ckpt.get("env_config", {}), env_cfg.to_dict(), ckpt_path)
     env = NavEnv(env_cfg, gamma=ppo.gamma)
     torch.manual_seed(seed)
-    runner = make_runner(env, ppo, out, print_fn, max_minutes)
+    runner = make_runner(env, ppo, out, print_fn, max_minutes, probe)
     if ckpt is not None:
         runner.load(str(ckpt_path))
         print_fn(f"resumed from {ckpt_path} after iteration {runner.current_learning_iteration} "
