@@ -64,12 +64,12 @@ def reversal_track(leg: float, turn_deg: float, offset_deg: float, geometry: str
 
 def reversal_tracks(geometry: str = "sampler", legs=None, turns=TURNS, offsets=OFFSETS) -> list[Track]:
     legs = LEGS[geometry] if legs is None else legs
-    return [reversal_track(L, A, O, geometry) for L in legs for A in turns for O in offsets]
+    return [reversal_track(leg, turn, off, geometry) for leg in legs for turn in turns for off in offsets]
 
 
 def _parse(track_name: str) -> tuple[float, float, float]:
-    L, A, O = (float(part[1:]) for part in track_name.split("_")[1:])
-    return L, A, O
+    leg, turn, off = (float(part[1:]) for part in track_name.split("_")[1:])
+    return leg, turn, off
 
 
 def summarize(runs: list[dict]) -> dict:

@@ -25,7 +25,7 @@ from smoothturn import go2
 from smoothturn.gl import GL_HINT, RenderError, no_gl_message  # noqa: F401 — GL_HINT, RenderError re-exported
 from smoothturn.sim import SimConfig
 
-from .runner import EpisodeBatch
+from .episode import EpisodeBatch
 
 #: Display colours (RGBA): trunk and thighs light grey like the robot's shell, calves and feet dark.
 _SHELL, _DARK = (0.78, 0.79, 0.80, 1.0), (0.16, 0.16, 0.18, 1.0)

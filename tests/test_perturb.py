@@ -297,7 +297,7 @@ def test_meter_torques_are_the_ones_mujoco_applies():
 
 
 def test_every_record_and_row_has_the_effort_metrics():
-    res = evaluate(["smoothturn", "stand"], ["90ccw"], ["0.2,30,0.5,60"], episodes=2, time_limit=6.0, **FAST)
+    res = evaluate(["smoothturn", "stand"], ["90ccw"], ["0.2,30,0.5,60"], episodes=2, time_limit=2.5, **FAST)
     for cell in res.cells:
         for r in cell.records:
             assert r["cost_of_transport"] is not None and r["cost_of_transport"] >= 0
@@ -317,7 +317,7 @@ def test_every_record_and_row_has_the_effort_metrics():
 def test_stress_writes_json_table_plot_and_resumes(tmp_path, monkeypatch, capsys):
     monkeypatch.setattr(cli, "SUBCOMMAND_MODULES", ("smoothturn.eval.cli",))
     args = ["stress", "--controller", "stand", "--controller", "smoothturn", "--track", "90ccw", "--threshold",
-            "0.2,30,0.5,60", "--axis", "push", "--levels", "0,1.5", "--episodes", "2", "--time-limit", "3",
+            "0.2,30,0.5,60", "--axis", "push", "--levels", "0,1.5", "--episodes", "2", "--time-limit", "1.5",
             "--jobs", "1", "--no-progress", "--out", str(tmp_path)]
     assert cli.main(args) == 0
     doc = json.loads((tmp_path / "stress.json").read_text())
