@@ -1,7 +1,7 @@
 """Perturbations of an evaluation episode: pushes, slippery floors, payloads, weak motors, latency, noise.
 
 One :class:`Perturbation` is one axis at one level (``push=0.5``). It acts on an
-:class:`~smoothturn.eval.runner.EpisodeBatch` in two ways:
+:class:`~smoothturn.eval.episode.EpisodeBatch` in two ways:
 
 * through the episode randomization (:meth:`Perturbation.randomization`): ``friction`` scales the
   floor/foot friction each episode draws, ``payload`` adds kg to the trunk (the simulation scales

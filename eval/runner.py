@@ -29,16 +29,17 @@ from .cache import (
     package_versions,
     save_cell,
 )
-from .cells import CellResult, default_episodes, thresholds_dict
+from .cells import CellResult, default_episodes, run_cell, thresholds_dict
 from .episode import EpisodeBatch, EvalError, decimation_for, episode_seed
 from .perturb import Perturbation
 from .progress import CostProgress, prior_seconds_per_episode
 from .report import write_plots, write_reports
 from .schedule import CellPlan, Entry, ray_cpus, ray_init, run_cells
 
-#: Names of the other eval modules that ``smoothturn.eval.runner`` has always offered.
+#: What ``smoothturn.eval.runner`` offers, with names of eval/episode.py and eval/cells.py that it has
+#: always offered (prefer importing them from ``smoothturn.eval``).
 __all__ = ["EpisodeBatch", "EvalError", "Results", "decimation_for", "default_controllers", "episode_seed",
-           "evaluate"]
+           "evaluate", "run_cell"]
 
 
 def default_controllers() -> list[str]:
