@@ -47,21 +47,19 @@ def _dims(text: str) -> tuple[int, ...]:
     return tuple(int(x) for x in text.split(","))
 
 
-def measure(args, hidden: tuple[int, ...]) -> float:
-    """Run ``args.iterations`` PPO iterations with ``hidden`` widths; print the split; return samples/s."""
-    env = NavEnv(EnvConfig.for_task(args.task, num_envs=args.envs, sim=SimConfig(nthread=0)))
-    ppo = PPOConfig(num_steps_per_env=args.steps, num_learning_epochs=args.epochs, num_mini_batches=args.mini_batches,
-                    hidden_dims=hidden, symmetry=args.symmetry)
-    runner = make_runner(env, ppo, Path(tempfile.mkdtemp(prefix="bench_train_")))
+def time_iterations(env: NavEnv, runner, iterations: int) -> tuple[int, float, dict]:
+    """Run ``iterations`` PPO iterations (collection + update, as rsl-rl's ``learn`` does them, without
+    its logging); returns ``(samples, wall seconds, {physics, env, inference, update} seconds)``."""
     alg = runner.alg
     alg.train_mode()
+    steps = runner.cfg["num_steps_per_env"]
     obs = env.get_observations()
     tot = {"physics": 0.0, "env": 0.0, "inference": 0.0, "update": 0.0}
     samples = 0
     t_all = time.perf_counter()
-    for _ in range(args.iterations):
+    for _ in range(iterations):
         with torch.inference_mode():
-            for _ in range(args.steps):
+            for _ in range(steps):
                 t0 = time.perf_counter()
                 actions = alg.act(obs)
                 t1 = time.perf_counter()
@@ -76,8 +74,17 @@ def measure(args, hidden: tuple[int, ...]) -> float:
             alg.compute_returns(obs)
         alg.update()
         tot["update"] += time.perf_counter() - t0
-        samples += args.steps * args.envs
-    wall = time.perf_counter() - t_all
+        samples += steps * env.num_envs
+    return samples, time.perf_counter() - t_all, tot
+
+
+def measure(args, hidden: tuple[int, ...]) -> float:
+    """Run ``args.iterations`` PPO iterations with ``hidden`` widths; print the split; return samples/s."""
+    env = NavEnv(EnvConfig.for_task(args.task, num_envs=args.envs, sim=SimConfig(nthread=0)))
+    ppo = PPOConfig(num_steps_per_env=args.steps, num_learning_epochs=args.epochs, num_mini_batches=args.mini_batches,
+                    hidden_dims=hidden, symmetry=args.symmetry)
+    runner = make_runner(env, ppo, Path(tempfile.mkdtemp(prefix="bench_train_")))
+    samples, wall, tot = time_iterations(env, runner, args.iterations)
     # Raw physics of the same envs (same models, state, decimation), same run.
     sim = env.sim
     ctrl = np.repeat(sim._ctrl[:, :1], sim.config.decimation, axis=1)
