@@ -131,35 +131,43 @@ def _cmd_play(args) -> int:
     return _user_errors(run)
 
 
-def add_cli(subparsers) -> None:
-    """Register ``smoothturn eval``, ``smoothturn stress`` and ``smoothturn play``."""
-    p = subparsers.add_parser(
-        "eval", help="compare controllers on tracks (the paper's Table 1)",
+#: ``help`` (one line in ``smoothturn -h``) and ``description`` (``smoothturn CMD -h``) of each subcommand.
+COMMAND_TEXT = {
+    "eval": dict(
+        help="compare controllers on tracks (the paper's Table 1)",
         description="Evaluate controllers on goal tracks under reach-threshold settings; writes results.json, "
                     "results.csv, table.md, plots/ and per-episode records (cells/*/episodes.jsonl) to --out. "
-                    "Rerunning with the same --out reuses finished cells. See docs/eval.md.")
+                    "Rerunning with the same --out reuses finished cells. See docs/eval.md."),
+    "stress": dict(
+        help="sweep one perturbation (push, friction, payload, motor, latency, noise) over levels",
+        description="Evaluate controllers under one perturbation axis at each of --levels; writes stress.json "
+                    "({axis, levels, runs: [eval row + level]}), stress.md, plots/stress_<axis>_<track>.png (SR and FR "
+                    "against the level) and everything eval writes to --out; rerunning resumes. See docs/eval.md."),
+    "play": dict(
+        help="watch one episode (viewer) or record it (--video)",
+        description="Run one evaluation episode and show it in MuJoCo's passive viewer, or render it offscreen "
+                    "to --video out.mp4|out.gif (headless, the OpenGL backend is EGL, else OSMesa, unless "
+                    "MUJOCO_GL names one)."),
+}
+
+
+def add_cli(subparsers) -> None:
+    """Register ``smoothturn eval``, ``smoothturn stress`` and ``smoothturn play``."""
+    p = subparsers.add_parser("eval", **COMMAND_TEXT["eval"])
     _add_eval_options(p, "eval_out")
     p.add_argument("--perturb", default=None, metavar="AXIS=LEVEL",
                    help="one perturbation for every episode: push=M/S, friction=SCALE, payload=KG, motor=SCALE, "
                         "latency=MS or noise=SCALE (docs/eval.md); a neutral level is the plain evaluation")
     p.set_defaults(func=_cmd_eval)
 
-    st = subparsers.add_parser(
-        "stress", help="sweep one perturbation (push, friction, payload, motor, latency, noise) over levels",
-        description="Evaluate controllers under one perturbation axis at each of --levels; writes stress.json "
-                    "({axis, levels, runs: [eval row + level]}), stress.md, plots/stress_<axis>_<track>.png (SR and FR "
-                    "against the level) and everything eval writes to --out; rerunning resumes. See docs/eval.md.")
+    st = subparsers.add_parser("stress", **COMMAND_TEXT["stress"])
     st.add_argument("--axis", required=True, choices=("push", "friction", "payload", "motor", "latency", "noise"))
     st.add_argument("--levels", required=True, metavar="L1,L2,...",
                     help="levels: push m/s, friction scale, payload kg, motor scale, latency ms, noise scale")
     _add_eval_options(st, "stress_out")
     st.set_defaults(func=_cmd_stress)
 
-    q = subparsers.add_parser(
-        "play", help="watch one episode (viewer) or record it (--video)",
-        description="Run one evaluation episode and show it in MuJoCo's passive viewer, or render it offscreen "
-                    "to --video out.mp4|out.gif (headless, the OpenGL backend is EGL, else OSMesa, unless "
-                    "MUJOCO_GL names one).")
+    q = subparsers.add_parser("play", **COMMAND_TEXT["play"])
     q.add_argument("--controller", required=True, metavar="NAME", help="NAME, NAME:ARG or module:Class")
     q.add_argument("--track", required=True, metavar="NAME|FILE")
     q.add_argument("--threshold", metavar="XY,YAW_DEG,XY_STOP,YAW_STOP_DEG", default=None,

@@ -186,6 +186,15 @@ def metrics_markdown(results) -> list[str]:
 # --------------------------------------------------------------------------- plots
 
 
+def save_figure(fig, path: Path) -> Path:
+    """Write ``fig`` to ``path`` (PNG, 110 dpi), close it, and return ``path``."""
+    import matplotlib.pyplot as plt
+
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
 def write_plots(results, out: Path) -> list[Path]:
     """Per track: trajectories coloured by speed with goals as arrows, and speed over time (PNG)."""
     import matplotlib
@@ -231,10 +240,7 @@ def write_plots(results, out: Path) -> list[Path]:
         sm = matplotlib.cm.ScalarMappable(norm=norm, cmap="viridis")
         fig.colorbar(sm, ax=axes, label="base speed (m/s)", shrink=0.6)
         fig.suptitle(f"{name}: trajectories coloured by speed (first episodes), goals as blue arrows")
-        p = plot_dir / f"{file_slug(name)}_trajectories.png"
-        fig.savefig(p, dpi=110)
-        plt.close(fig)
-        written.append(p)
+        written.append(save_figure(fig, plot_dir / f"{file_slug(name)}_trajectories.png"))
 
         fig, axes = plt.subplots(nr, 1, figsize=(7.0, 2.2 * nr + 0.6), squeeze=False, sharex=True,
                                  constrained_layout=True)
@@ -253,10 +259,7 @@ def write_plots(results, out: Path) -> list[Path]:
                 ax.legend(fontsize=8, loc="upper right")
         axes[-1, 0].set_xlabel("time (s)")
         fig.suptitle(f"{name}: planar base speed over time (until each episode ends)")
-        p = plot_dir / f"{file_slug(name)}_speed.png"
-        fig.savefig(p, dpi=110)
-        plt.close(fig)
-        written.append(p)
+        written.append(save_figure(fig, plot_dir / f"{file_slug(name)}_speed.png"))
     return written
 
 

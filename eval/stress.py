@@ -19,7 +19,7 @@ from smoothturn.task import Thresholds
 
 from .cells import threshold_key
 from .perturb import AXES, Perturbation
-from .report import file_slug
+from .report import file_slug, save_figure
 from .runner import evaluate
 
 
@@ -113,8 +113,5 @@ def write_stress_plots(doc, out: Path) -> list[Path]:
                     ax.set_xlabel(f"{doc['axis']} ({doc['unit']})")
         axes[0, 0].legend(fontsize=8)
         fig.suptitle(f"{t}: success and fall rate against {doc['axis']}")
-        p = plot_dir / f"stress_{doc['axis']}_{file_slug(t)}.png"
-        fig.savefig(p, dpi=110)
-        plt.close(fig)
-        written.append(p)
+        written.append(save_figure(fig, plot_dir / f"stress_{doc['axis']}_{file_slug(t)}.png"))
     return written

@@ -10,7 +10,6 @@ import sys
 import numpy as np
 import pytest
 
-from smoothturn import cli
 from smoothturn.controllers import Stand
 from smoothturn.controllers import base as ctrl_base
 from smoothturn.eval import (
@@ -29,13 +28,6 @@ from smoothturn.tracks import Track, paper_track
 
 TH = "0.2,30,0.5,60"
 FAST = dict(progress=False, plots=False, jobs=1)
-
-
-@pytest.fixture
-def eval_cli(monkeypatch):
-    """``cli.main`` with only the eval subcommands registered (other subcommands' imports are not under test)."""
-    monkeypatch.setattr(cli, "SUBCOMMAND_MODULES", ("smoothturn.eval.cli",))
-    return cli.main
 
 
 # --------------------------------------------------------------------------- test controllers

@@ -9,7 +9,7 @@ from dataclasses import dataclass, replace
 import numpy as np
 import pytest
 
-from smoothturn import cli, go2
+from smoothturn import go2
 from smoothturn.controllers import Stand
 from smoothturn.controllers.base import config_fingerprint
 from smoothturn.eval import CellCacheWarning, evaluate
@@ -17,13 +17,6 @@ from smoothturn.sim import MotorCommand
 
 TH = "0.2,30,0.5,60"
 FAST = dict(progress=False, plots=False, jobs=1)
-
-
-@pytest.fixture
-def eval_cli(monkeypatch):
-    """``cli.main`` with only the eval subcommands registered."""
-    monkeypatch.setattr(cli, "SUBCOMMAND_MODULES", ("smoothturn.eval.cli",))
-    return cli.main
 
 
 @dataclass(frozen=True)

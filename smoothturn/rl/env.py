@@ -19,18 +19,11 @@ from tensordict import TensorDict
 
 from smoothturn import go2
 from smoothturn import obs as obs_mod
+from smoothturn import task as task_mod
+from smoothturn.geometry import wrap_to_pi
 from smoothturn.rl.rewards import BASELINE_REWARDS, SMOOTHTURN_REWARDS, RewardContext, RewardTerm, seq
 from smoothturn.sim import Randomization, RobotState, SimConfig, Simulation
-from smoothturn.task import (
-    TRAIN_THRESHOLDS,
-    Curriculum,
-    CurriculumConfig,
-    GoalSampler,
-    GoalTracker,
-    SamplerConfig,
-    Thresholds,
-    wrap_to_pi,
-)
+from smoothturn.task import TRAIN_THRESHOLDS, Thresholds
 
 
 @dataclass(frozen=True)
@@ -49,8 +42,8 @@ class EnvConfig:
     threshold_mix: tuple = ()
     #: Reward terms by name, summed in this order (see :class:`RewardTerm`).
     rewards: Mapping[str, RewardTerm] = field(default_factory=lambda: dict(SMOOTHTURN_REWARDS))
-    sampler: SamplerConfig = SamplerConfig()
-    curriculum: CurriculumConfig = CurriculumConfig()
+    sampler: task_mod.SamplerConfig = task_mod.SamplerConfig()
+    curriculum: task_mod.CurriculumConfig = task_mod.CurriculumConfig()
     curriculum_every: int = 24  #: control steps between curriculum updates
     sim: SimConfig = SimConfig(nthread=0)
     randomization: Randomization = field(default_factory=Randomization.training)
@@ -169,9 +162,9 @@ class NavEnv:
         self._threshold_choices = (cfg.thresholds,) + tuple(cfg.threshold_mix)
         self._threshold_table = np.array([astuple(t) for t in self._threshold_choices])  # (choices, fields)
         self._threshold_idx = np.zeros(cfg.num_envs, dtype=np.int64)
-        self.tracker = GoalTracker(cfg.num_envs, cfg.num_goals, cfg.thresholds, cfg.n_lookahead)
-        self.sampler = GoalSampler(cfg.sampler)
-        self.curriculum = Curriculum(cfg.curriculum)
+        self.tracker = task_mod.GoalTracker(cfg.num_envs, cfg.num_goals, cfg.thresholds, cfg.n_lookahead)
+        self.sampler = task_mod.GoalSampler(cfg.sampler)
+        self.curriculum = task_mod.Curriculum(cfg.curriculum)
         B = cfg.num_envs
         self.episode_length_buf = torch.zeros(B, dtype=torch.long)
         self.actions = np.zeros((B, 12))
