@@ -145,8 +145,11 @@ def noise_scale(n_lookahead: int, time_left: bool = True) -> np.ndarray:
 
 
 def filtered_contact(contact: np.ndarray, last_contact: np.ndarray) -> np.ndarray:
-    """``(B, 4)`` bool foot contacts as the policies read them: in contact at this control step or
-    the previous one (a foot that bounces for one step still counts as down)."""
+    """``(B, 4)`` bool foot contacts: in contact at this control step or the previous one (a foot that
+    bounces for one step still counts as down). The deployed controller passes the previous step's
+    contacts as ``last_contact``; the training env passes this step's, so the shipped policies were
+    trained on this step's contact alone (``tests/test_rl.py::test_training_and_evaluation_filter_contacts_alike``,
+    an expected failure until the two agree: aligning them changes the policies' inputs)."""
     return contact | last_contact
 
 
