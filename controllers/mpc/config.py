@@ -6,6 +6,7 @@ from dataclasses import dataclass, field
 from smoothturn.planners import PlannerConfig, PlannerLimits
 
 from .gait import GaitConfig
+from .robust import RobustConfig
 from .srb import MPCConfig
 from .swing import SwingConfig
 
@@ -56,3 +57,6 @@ class MPCControllerConfig:
     #: how the QPs of one tick are solved in parallel (:class:`.solver.BatchedConvexMPC`): ``"threads"``
     #: (``solve_no_gil`` on a thread pool) or ``"batchqp"`` (``BatchQP`` + ``solve_in_parallel``)
     qp_backend: str = "threads"
+    #: delay compensation, disturbance observer, torque-aware force bounds, friction-aware cone
+    #: (:mod:`.robust`; all off by default)
+    robust: RobustConfig = field(default_factory=RobustConfig)

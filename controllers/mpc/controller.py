@@ -37,6 +37,8 @@ All are counted per env in :meth:`MPCController.episode_events`.
 """
 from __future__ import annotations
 
+from dataclasses import asdict, replace
+
 import numpy as np
 
 from smoothturn import go2
@@ -49,6 +51,7 @@ from ..base import Commands, Controller, config_fingerprint
 from .config import MPCControllerConfig
 from .gait import GaitScheduler
 from .horizon import horizon_reference
+from .robust import DisturbanceObserver, RobustConfig, friction_planner, predict_state, srb_accelerations, torque_rows
 from .solver import BatchedConvexMPC
 from .swing import raibert_foothold, swing_point
 
@@ -98,7 +101,13 @@ class MPCController(Controller):
         pin.framesForwardKinematics(model, data, q0)
         self.nominal_feet_b = np.array([data.oMf[model.getFrameId(n)].translation[:2] - q0[:2]
                                         for n in go2.FOOT_NAMES])
-        self.mpc = BatchedConvexMPC(self.mass, self.inertia_b, cfg.mpc, threads=cfg.qp_threads, backend=cfg.qp_backend)
+        rob = cfg.robust
+        mpc_cfg, self.planner_cfg = cfg.mpc, cfg.planner
+        if rob.friction_mu > 0:
+            mpc_cfg = replace(cfg.mpc, mu=rob.friction_mu)
+            self.planner_cfg = friction_planner(cfg.planner, rob.friction_mu, cfg.mpc.mu)
+        self.mpc = BatchedConvexMPC(self.mass, self.inertia_b, mpc_cfg, threads=cfg.qp_threads, backend=cfg.qp_backend)
+        self.observer = DisturbanceObserver(rob.observer_time_constant, rob.observer_max_acc) if rob.observer else None
         self.gait = GaitScheduler(cfg.gait)
         self._shared_planner = planner
         self.planners: list = []
@@ -123,9 +132,11 @@ class MPCController(Controller):
         self.ref_hold = np.zeros((B, 3))
         self.counters = {k: np.zeros(B, dtype=int) for k in _COUNTERS}
         self.planners = [self._shared_planner] * B
+        if self.observer is not None:
+            self.observer.resize(B)
 
     def _make_planner(self) -> LookaheadPlanner:
-        return StopAndGoPlanner(self.cfg.planner) if self.stop_and_go else LookaheadPlanner(self.cfg.planner)
+        return StopAndGoPlanner(self.planner_cfg) if self.stop_and_go else LookaheadPlanner(self.planner_cfg)
 
     # ----------------------------------------------------------------- reset
     def reset(self, env_ids, commands: Commands, state: RobotState) -> None:
@@ -145,6 +156,8 @@ class MPCController(Controller):
         self.holding[ids] = False
         for k in self.counters:
             self.counters[k][ids] = 0
+        if self.observer is not None:
+            self.observer.reset(ids)
         for counter in (self.mpc.fail_count, self.mpc.fallback_shift_count, self.mpc.fallback_static_count,
                         self.mpc.retry_count):
             counter[ids] = 0
@@ -175,7 +188,10 @@ class MPCController(Controller):
     def fingerprint(self) -> str:
         """Hash of the MPC's configuration and mode (the code's own version is not part of it)."""
         planner = type(self._shared_planner).__name__ if self._shared_planner is not None else None
-        return config_fingerprint(self.cfg, self.stop_and_go, planner)
+        cfg = asdict(self.cfg)
+        if self.cfg.robust == RobustConfig():  # the shipped MPC keeps the fingerprint it had without the switches
+            del cfg["robust"]
+        return config_fingerprint(cfg, self.stop_and_go, planner)
 
     def episode_events(self, env_id: int = 0) -> dict:
         e = int(env_id)
@@ -214,6 +230,9 @@ class MPCController(Controller):
             kd[stand] = STAND_KD
             dq_des[stand] = 0.0
             tau[stand] = 0.0
+        s = self.cfg.robust.motor_strength
+        if s != 1.0:  # the motors deliver s × the command
+            kp, kd, tau = kp / s, kd / s, np.clip(tau / s, -go2.TORQUE_LIMIT, go2.TORQUE_LIMIT)
         return MotorCommand(q=q, dq=dq_des, kp=kp, kd=kd, tau=tau)
 
     def _reference(self, envs: np.ndarray, state: RobotState, commands: Commands | None) -> None:
@@ -237,11 +256,18 @@ class MPCController(Controller):
             self.ref_pos[e] = self.ref_hold[e]
             self.ref_vel[e] = 0.0
 
+    def _kinematics(self, state: RobotState):
+        return self.kin.compute(state.base_pos_w, state.base_quat_w, state.base_lin_vel_b, state.base_ang_vel_b,
+                                state.joint_pos, state.joint_vel)
+
     def _act(self, state: RobotState, commands: Commands | None):
         cfg = self.cfg
+        observed = state
+        kin_obs = self._kinematics(state) if self.observer is not None else None
+        if cfg.robust.latency_s > 0:  # act on the state at the time the command takes effect
+            state = predict_state(state, cfg.robust.latency_s)
         t = state.time
-        kin = self.kin.compute(state.base_pos_w, state.base_quat_w, state.base_lin_vel_b, state.base_ang_vel_b,
-                               state.joint_pos, state.joint_vel)
+        kin = self._kinematics(state)
         finite = (np.isfinite(state.base_pos_w).all(1) & np.isfinite(state.base_quat_w).all(1)
                   & np.isfinite(state.base_lin_vel_b).all(1) & np.isfinite(state.base_ang_vel_b).all(1)
                   & np.isfinite(state.joint_pos).all(1) & np.isfinite(state.joint_vel).all(1))
@@ -280,9 +306,15 @@ class MPCController(Controller):
         self.footholds = np.where(stance[..., None], self.footholds, fh)
 
         if envs.size:
+            if self.observer is not None:
+                omega_w = (kin_obs.R[envs] @ observed.base_ang_vel_b[envs][..., None])[..., 0]
+                self.observer.update(envs, observed.time[envs], omega_w, observed.base_lin_vel_w[envs])
             self._solve_mpc(envs, state, kin, stance)
         self.calls += 1
-        tau, dq_des, kd = self._joint_commands(t, kin, stance, prog, t_sw)
+        tau, dq_des, kd, f_sent = self._joint_commands(t, kin, stance, prog, t_sw)
+        if self.observer is not None:
+            lever = kin_obs.feet_w - kin_obs.com_w[:, None]
+            self.observer.record(*srb_accelerations(self.mass, self.inertia_b, kin_obs.R, lever, f_sent))
         out_ok = np.isfinite(tau).all(1) & np.isfinite(dq_des).all(1)
         self.counters["controller_errors"][finite & ~out_ok] += 1
         return tau, dq_des, kd, live & out_ok
@@ -290,7 +322,7 @@ class MPCController(Controller):
     def _joint_commands(self, t: np.ndarray, kin, stance: np.ndarray, prog: np.ndarray, t_sw: np.ndarray):
         """``tau, dq_des, kd (B, 12)``: stance legs ``−J_legᵀ f`` of the MPC forces due now, swing legs
         Cartesian PD on the swing trajectory plus the legs' nonlinear effects, joint damping toward
-        the swing's joint velocity."""
+        the swing's joint velocity; and the stance forces ``(B, 4, 3)`` sent (0 on swing legs)."""
         cfg = self.cfg
         B = t.shape[0]
         N = cfg.mpc.horizon
@@ -312,7 +344,7 @@ class MPCController(Controller):
         kd = np.where(swing, cfg.swing.joint_kd, 0.0) * np.ones((B, 4, 3))
         tau = np.clip(tau, -go2.TORQUE_LIMIT, go2.TORQUE_LIMIT)
         dq_des = np.clip(dq_des, -go2.VELOCITY_LIMIT, go2.VELOCITY_LIMIT)
-        return tau, dq_des, kd.reshape(B, 12)
+        return tau, dq_des, kd.reshape(B, 12), np.where(swing, 0.0, f_now)
 
     def _solve_mpc(self, envs: np.ndarray, state: RobotState, kin, stance: np.ndarray) -> None:
         cfg = self.cfg
@@ -353,7 +385,10 @@ class MPCController(Controller):
         r = np.swapaxes(r.reshape(E, N, 12), 1, 2)
         # the first control interval uses the current stance (forces act now)
         contacts[:, 0] = st
-        forces, _ = self.mpc.solve(x0, xref, r, yaw_ref, contacts, envs)
+        rob = cfg.robust
+        disturbance = None if self.observer is None else self.observer.estimate[envs]
+        torque = torque_rows(kin.jac_w[envs], rob.motor_strength) if rob.torque_bounds else None
+        forces, _ = self.mpc.solve(x0, xref, r, yaw_ref, contacts, envs, disturbance=disturbance, torque=torque)
         self.forces[envs] = forces
         self.has_forces[envs] = True
         self.t_solve[envs] = state.time[envs]

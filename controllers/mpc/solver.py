@@ -45,6 +45,32 @@ def stance_constraints(mu: float, cone: str, fz_min: float, fz_max: float, nf: i
     return C, lo, hi
 
 
+def torque_constraints(base, A: np.ndarray, b: np.ndarray):
+    """``base`` (``C, lo, hi`` of :func:`stance_constraints` for nf foot-steps) with the torque rows
+    ``−b ≤ A_i f_i ≤ b`` of each foot-step i appended (``A (nf, 3, 3)``, ``b (nf, 3)``)."""
+    C0, lo0, hi0 = base
+    nf = A.shape[0]
+    T = np.zeros((nf, 3, nf, 3))
+    T[np.arange(nf), :, np.arange(nf), :] = A
+    bound = b.reshape(-1)
+    return np.vstack([C0, T.reshape(3 * nf, 3 * nf)]), np.r_[lo0, -bound], np.r_[hi0, bound]
+
+
+def _row_violation(x: np.ndarray, cons) -> float:
+    """Largest violation of ``lo ≤ C x ≤ hi`` (inf if non-finite)."""
+    C, lo, hi = cons
+    y = C @ x
+    return float(max(0.0, (y - hi).max(), (lo - y).max())) if np.isfinite(y).all() else np.inf
+
+
+def within_torque(f: np.ndarray, A: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Forces ``f (E, N, 4, 3)`` with each foot's scaled down (direction kept) until ``|A_leg f| ≤ b_leg``
+    (``A (E, 4, 3, 3)``, ``b (4, 3)``): within the friction cone and the torque bounds at once."""
+    tau = np.abs((A[:, None] @ f[..., None])[..., 0])  # (E, N, 4, 3)
+    scale = np.minimum(1.0, (b / np.maximum(tau, 1e-12)).min(-1))
+    return f * scale[..., None]
+
+
 class BatchedConvexMPC:
     """The condensed SRB MPC for B envs: one (H, g) build per tick, one parallel solve.
 
@@ -104,27 +130,31 @@ class BatchedConvexMPC:
         cap = os.environ.get("SMOOTHTURN_THREADS", "")
         return max(1, min(n, int(cap))) if cap.isdigit() else n
 
-    def matrices(self, x0, xref, r, yaw):
+    def matrices(self, x0, xref, r, yaw, disturbance=None):
         """``(Hs (E, 12N, 12N), Hc (12N, 12N), g (E, 12N))`` with each env's H = Hs[e] + Hc, from the
-        configured builder (``"casadi"``: Hc = 0)."""
+        configured builder (``"casadi"``: Hc = 0); ``disturbance (E, 6)`` or None (:func:`.srb.condense_blocks`)."""
         cfg = self.cfg
         if self.qp_function is None:
-            return condense_blocks(self.mass, self.inertia_b, cfg, x0, xref, r, yaw, self.q, cfg.alpha)
+            return condense_blocks(self.mass, self.inertia_b, cfg, x0, xref, r, yaw, self.q, cfg.alpha, disturbance)
         n = cfg.horizon * NU
         E = x0.shape[0]
+        d = np.zeros((E, 6)) if disturbance is None else disturbance
         Hs, g = np.empty((E, n, n)), np.empty((E, n))
         for e in range(E):
-            H_e, g_e = self.qp_function(x0[e], xref[e], r[e], yaw[e], self.q, cfg.alpha)
+            H_e, g_e = self.qp_function(x0[e], xref[e], r[e], yaw[e], self.q, cfg.alpha, d[e])
             Hs[e], g[e] = np.asarray(H_e), np.asarray(g_e).reshape(-1)
         return Hs, np.zeros((n, n)), g
 
     def solve(self, x0: np.ndarray, xref: np.ndarray, r: np.ndarray, yaw: np.ndarray, contacts: np.ndarray,
-              envs=None) -> tuple[np.ndarray, np.ndarray]:
+              envs=None, disturbance=None, torque=None) -> tuple[np.ndarray, np.ndarray]:
         """Forces ``(E, N, 4, 3)`` [N, world] and ``ok (E,)`` for the envs ``envs`` (default all).
 
         ``x0 (E, 13)``, ``xref (E, 13, N)``, ``r (E, 12, N)`` foot − CoM [m, world], ``yaw (E, N)``,
         ``contacts (E, N, 4)`` bool stance schedule, for those E envs (``envs`` indexes this
-        object's per-env memory). ``ok[e]`` False: env e got the fallback.
+        object's per-env memory). ``ok[e]`` False: env e got the fallback. ``disturbance (E, 6)``:
+        constant accelerations in the dynamics (:func:`.srb.condense_blocks`); ``torque``: ``(A (E, 4,
+        3, 3), b (4, 3))`` of :func:`.robust.torque_rows`, the rows ``|A_leg f| ≤ b_leg`` added for
+        every stance foot-step (and the fallback's forces scaled into them).
         """
         N = self.cfg.horizon
         envs = np.arange(self.num_envs) if envs is None else np.asarray(envs, dtype=int)
@@ -132,7 +162,7 @@ class BatchedConvexMPC:
         contacts = np.asarray(contacts, dtype=bool).reshape(E, N, 4)
         t0 = time.perf_counter()
         with np.errstate(all="ignore"):
-            Hs, Hc, g = self.matrices(x0, xref, r, yaw)
+            Hs, Hc, g = self.matrices(x0, xref, r, yaw, disturbance)
         self.build_times.append(time.perf_counter() - t0)
         finite = (np.isfinite(x0).all(1) & np.isfinite(xref).all((1, 2)) & np.isfinite(r).all((1, 2))
                   & np.isfinite(yaw).all(1) & np.isfinite(g).all(1))  # H is finite iff its inputs are
@@ -140,17 +170,19 @@ class BatchedConvexMPC:
         static = self._static(contacts)
         warm = np.where(self.has_prev[envs, None, None, None], shifted, static)
         t1 = time.perf_counter()
-        U, ok = self._solve_envs(envs, Hs, Hc, g, warm, contacts, finite)
+        U, ok = self._solve_envs(envs, Hs, Hc, g, warm, contacts, finite, torque)
         self.solve_times.append(time.perf_counter() - t1)
         forces = U.reshape(E, N, 4, 3)
         bad = np.flatnonzero(~ok)
         if bad.size:
             forces[bad] = self._fallback(envs[bad], contacts[bad], shifted[bad], static[bad])
+            if torque is not None:
+                forces[bad] = within_torque(forces[bad], torque[0][bad], torque[1])
         self.prev_u[envs] = forces
         self.has_prev[envs] = True
         return forces, ok
 
-    def _solve_envs(self, envs, Hs, Hc, g, warm, contacts, finite) -> tuple[np.ndarray, np.ndarray]:
+    def _solve_envs(self, envs, Hs, Hc, g, warm, contacts, finite, torque=None) -> tuple[np.ndarray, np.ndarray]:
         """Stance-force QPs of every env with finite data: warm-started, then one cold retry of the
         failures. Returns ``U (E, 12N)`` (zeros where not solved) and ``ok (E,)``."""
         cfg = self.cfg
@@ -170,14 +202,18 @@ class BatchedConvexMPC:
                 idx = idxs[e]
                 sel = np.ix_(idx, idx)
                 x_ws = np.clip(warm[e].reshape(-1)[idx], -cfg.mu * cfg.fz_max, cfg.fz_max) if attempt == 0 else None
-                jobs.append((Hs[e][sel] + Hc[sel], g[e, idx], idx.size // 3, x_ws))
+                legs = np.flatnonzero(flat[e]) % 4
+                cons = self._constraints(idx.size // 3) if torque is None else \
+                    torque_constraints(self._constraints(idx.size // 3), torque[0][e, legs], torque[1][legs])
+                jobs.append((Hs[e][sel] + Hc[sel], g[e, idx], cons, x_ws))
             failed = []
-            for e, (x, st) in zip(todo, self._solve_many(jobs), strict=True):
+            for e, (x, st), job in zip(todo, self._solve_many(jobs), jobs, strict=True):
                 # 1 mN grid: proxsuite's dense solver returns bit-different solutions for bit-identical
                 # inputs at other memory addresses, and the closed loop would amplify them
                 x = np.round(x, FORCE_DECIMALS)
                 status[e] = "PROXQP_SOLVED" if st == solved_status else str(st).split(".")[-1]
-                if st == solved_status and self._violation(x) < 1.0:
+                within = self._violation(x) < 1.0 and (torque is None or _row_violation(x, job[2]) < 1.0)
+                if st == solved_status and within:
                     ok[e] = True
                     U[e, idxs[e]] = x
                 else:
@@ -201,7 +237,7 @@ class BatchedConvexMPC:
         return stance_constraints(cfg.mu, cfg.friction_cone, cfg.fz_min, cfg.fz_max, nf)
 
     def _solve_many(self, jobs) -> list:
-        """Solve QPs ``(H, g, nf, x_warm or None)``; returns ``(x, status)`` per QP, in order."""
+        """Solve QPs ``(H, g, (C, lo, hi), x_warm or None)``; returns ``(x, status)`` per QP, in order."""
         if self.backend == "batchqp":
             return self._solve_batchqp(jobs)
         n = min(self._threads(), len(jobs))
@@ -225,8 +261,7 @@ class BatchedConvexMPC:
         cfg = self.cfg
         IG = proxsuite.proxqp.InitialGuess
         out = []
-        for H, g, nf, x_ws in jobs:
-            C, lo, hi = self._constraints(nf)
+        for H, g, (C, lo, hi), x_ws in jobs:
             res = proxsuite.proxqp.dense.solve_no_gil(
                 H, g, None, None, C, lo, hi, x_ws, None, None, eps_abs=cfg.eps_abs, eps_rel=0.0,
                 max_iter=cfg.max_iter, initial_guess=IG.WARM_START if x_ws is not None else IG.NO_INITIAL_GUESS,
@@ -239,9 +274,8 @@ class BatchedConvexMPC:
         cfg = self.cfg
         IG = proxsuite.proxqp.InitialGuess
         batch = proxsuite.proxqp.dense.BatchQP(len(jobs))
-        for H, g, nf, x_ws in jobs:
-            C, lo, hi = self._constraints(nf)
-            qp = batch.init_qp_in_place(3 * nf, 0, 5 * nf)
+        for H, g, (C, lo, hi), x_ws in jobs:
+            qp = batch.init_qp_in_place(C.shape[1], 0, C.shape[0])
             st = qp.settings
             st.eps_abs, st.eps_rel, st.max_iter = cfg.eps_abs, 0.0, cfg.max_iter
             st.eps_primal_inf = st.eps_dual_inf = cfg.eps_primal_inf

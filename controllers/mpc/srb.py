@@ -111,10 +111,11 @@ class MPCConfig:
 
 
 def build_qp_function(mass: float, inertia_b: np.ndarray, cfg: MPCConfig) -> ca.Function:
-    """CasADi function ``(x0 (13,), xref (13, N), r (12, N), yaw (N,), q (13,), alpha) -> (H, g)``.
+    """CasADi function ``(x0 (13,), xref (13, N), r (12, N), yaw (N,), q (13,), alpha, d (6,)) -> (H, g)``.
 
     ``r[:, k]`` are the four foot positions relative to the CoM (world frame) at step k; ``yaw[k]``
-    the yaw used to linearize step k.
+    the yaw used to linearize step k; ``d`` a constant disturbance acceleration, angular [rad/s²] and
+    linear [m/s²] (world), added to the dynamics of ω and v (:class:`.robust.DisturbanceObserver`).
     """
     N, dt = cfg.horizon, cfg.dt
     x0 = ca.MX.sym("x0", NX)
@@ -123,6 +124,7 @@ def build_qp_function(mass: float, inertia_b: np.ndarray, cfg: MPCConfig) -> ca.
     yaw = ca.MX.sym("yaw", N)
     qw = ca.MX.sym("q", NX)
     alpha = ca.MX.sym("alpha")
+    d = ca.MX.sym("d", 6)
     I_inv = np.linalg.inv(inertia_b)
     rows, xs = [], []
     prev, xk = None, x0
@@ -133,6 +135,7 @@ def build_qp_function(mass: float, inertia_b: np.ndarray, cfg: MPCConfig) -> ca.
         A[0:3, 6:9] = Rz.T * dt
         A[3:6, 9:12] = ca.MX.eye(3) * dt
         A[11, 12] = -GRAVITY * dt
+        A[6:12, 12] += d * dt
         Iw_inv = Rz @ I_inv @ Rz.T
         B = ca.MX(NX, NU)
         for i in range(4):
@@ -152,30 +155,31 @@ def build_qp_function(mass: float, inertia_b: np.ndarray, cfg: MPCConfig) -> ca.
     W = Su * ca.repmat(ca.sqrt(qb), 1, NU * N)
     H = W.T @ W + alpha * ca.MX.eye(NU * N)
     g = Su.T @ (qb * (Sx - ca.vec(xref)))
-    return ca.Function("srb_condensed_qp", [x0, xref, r, yaw, qw, alpha], [ca.densify(H), g],
-                       ["x0", "xref", "r", "yaw", "q", "alpha"], ["H", "g"])
+    return ca.Function("srb_condensed_qp", [x0, xref, r, yaw, qw, alpha, d], [ca.densify(H), g],
+                       ["x0", "xref", "r", "yaw", "q", "alpha", "d"], ["H", "g"])
 
 
 def condense_batch(mass: float, inertia_b: np.ndarray, cfg: MPCConfig, x0: np.ndarray, xref: np.ndarray,
-                   r: np.ndarray, yaw: np.ndarray, q_weights: np.ndarray, alpha: float):
+                   r: np.ndarray, yaw: np.ndarray, q_weights: np.ndarray, alpha: float, disturbance=None):
     """The condensed ``(H (B, 12N, 12N), g (B, 12N))`` of :func:`build_qp_function` for B envs in numpy.
 
     Assembled from :func:`condense_blocks` (which the batched MPC uses directly, to cut each env's
     stance rows out of the blocks without building the full matrices).
     """
-    Hs, Hc, g = condense_blocks(mass, inertia_b, cfg, x0, xref, r, yaw, q_weights, alpha)
+    Hs, Hc, g = condense_blocks(mass, inertia_b, cfg, x0, xref, r, yaw, q_weights, alpha, disturbance)
     return Hs + Hc, g
 
 
 def condense_blocks(mass: float, inertia_b: np.ndarray, cfg: MPCConfig, x0: np.ndarray, xref: np.ndarray,
-                    r: np.ndarray, yaw: np.ndarray, q_weights: np.ndarray, alpha: float):
+                    r: np.ndarray, yaw: np.ndarray, q_weights: np.ndarray, alpha: float, disturbance=None):
     """Condensed QP for B envs as ``(Hs (B, 12N, 12N), Hc (12N, 12N), g (B, 12N))``, H = Hs + Hc.
 
     ``Hs`` is the state-dependent part (orientation and angular-velocity terms), ``Hc`` the
     state-independent part (position/velocity terms and α I), shared by all envs.
 
     ``x0 (B, 13)``, ``xref (B, 13, N)``, ``r (B, 12, N)`` foot − CoM [m, world], ``yaw (B, N)``,
-    ``q_weights (13,)``. Same dynamics, discretization and cost as the CasADi function (the tests
+    ``q_weights (13,)``, ``disturbance (B, 6)`` or None (the function's ``d``). Same dynamics,
+    discretization and cost as the CasADi function (the tests
     compare the two), but built from the structure of the SRB dynamics instead of the dense
     ``Suᵀ Q Su``: a force ``u_j`` acts on the state at step ``k + 1 > j`` only through
 
@@ -207,6 +211,8 @@ def condense_blocks(mass: float, inertia_b: np.ndarray, cfg: MPCConfig, x0: np.n
         nxt[:, 0:3] += (RzT[:, k] @ xk[:, 6:9, None])[..., 0] * dt
         nxt[:, 3:6] += xk[:, 9:12] * dt
         nxt[:, 11] -= GRAVITY * dt * xk[:, 12]
+        if disturbance is not None:  # the Hessian does not depend on it: the constant state carries it
+            nxt[:, 6:12] += disturbance * (dt * xk[:, 12:13])
         xs[:, k] = xk = nxt
     w = q * (xs - np.swapaxes(xref, 1, 2))  # (B, N, 13) weighted state error
     kk = np.arange(N)

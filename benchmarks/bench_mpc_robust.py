@@ -1,0 +1,131 @@
+"""The MPC's robustness switches (controllers/mpc/robust.py), each alone and combined, under the stress axes.
+
+    python benchmarks/bench_mpc_robust.py                       # the table (64 episodes per cell, seed 7)
+    python benchmarks/bench_mpc_robust.py --episodes 8 --method off --method delay --axis latency=20
+
+Rows: the shipped MPC (``off``), each switch alone (``delay``: ``latency_s`` 0.02; ``observer``; ``torque``:
+torque-aware bounds and commands ÷ s with the motor strength s told: the cell's ``motor`` level, else 1;
+``friction``: the cone's μ 0.22, 0.55 × the worst floor at 0.4 × friction, and the planner's limits with
+it), and combined (``all-but-friction``: the first three; ``all``: the four, only with ``--method all``). Columns: the
+unperturbed evaluation and each stress level of issue #37 (latency 20 ms, motors 0.8 ×, payload 5 kg,
+push 1.5 m/s, friction 0.4 ×), on 90ccw and 150zigzag at (0.2 m, 30°)(0.5 m, 60°), seed 7: FR / SR [%] and
+the mean time [s]. Every cell runs in this process (``evaluate`` with ``MPCController`` instances);
+``--full`` runs every method on every column, else each switch alone runs on the unperturbed column and
+on the axes it is for (:data:`TARGETS`), ``off`` and the combinations on all. ``--jobs 2`` splits the cells
+over two worker processes. ``--json PATH`` writes the rows.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import time
+from concurrent.futures import ProcessPoolExecutor
+
+from smoothturn.controllers.mpc import MPCController, MPCControllerConfig
+from smoothturn.controllers.mpc.robust import RobustConfig
+
+TRACKS = ("90ccw", "150zigzag")
+THRESHOLD = "0.2,30,0.5,60"
+AXES = ("none", "latency=20", "motor=0.8", "payload=5", "push=1.5", "friction=0.4")
+
+
+def _motor(axis: str) -> float:
+    """The motor strength the torque switch is told: the cell's ``motor`` level, else 1."""
+    return float(axis.split("=")[1]) if axis.startswith("motor=") else 1.0
+
+
+#: method → its RobustConfig in a cell of the given axis
+METHODS = {
+    "off": lambda axis: RobustConfig(),
+    "delay": lambda axis: RobustConfig(latency_s=0.02),
+    "observer": lambda axis: RobustConfig(observer=True),
+    "torque": lambda axis: RobustConfig(torque_bounds=True, motor_strength=_motor(axis)),
+    "friction": lambda axis: RobustConfig(friction_mu=0.22),
+    "all-but-friction": lambda axis: RobustConfig(latency_s=0.02, observer=True, torque_bounds=True,
+                                                  motor_strength=_motor(axis)),
+    "all": lambda axis: RobustConfig(latency_s=0.02, observer=True, torque_bounds=True, motor_strength=_motor(axis),
+                                     friction_mu=0.22),
+}
+#: the axes each switch alone is measured on (besides the unperturbed column) without ``--full``
+TARGETS = {"delay": ("latency=20",), "observer": ("payload=5", "motor=0.8", "push=1.5"),
+           "torque": ("motor=0.8",), "friction": ("friction=0.4",)}
+#: the rows of the default table (``all``, the friction cone everywhere, only with ``--method all``)
+DEFAULT_METHODS = ("off", "delay", "observer", "torque", "friction", "all-but-friction")
+
+
+def run_cell(method: str, axis: str, episodes: int, seed: int) -> list[dict]:
+    """One method under one axis on both tracks: rows of FR, SR, time per track."""
+    from smoothturn.eval.runner import evaluate
+
+    ctrl = MPCController(MPCControllerConfig(robust=METHODS[method](axis)))
+    t0 = time.time()
+    res = evaluate([ctrl], tracks=list(TRACKS), thresholds=[THRESHOLD], episodes=episodes, seed=seed,
+                   perturb=None if axis == "none" else axis, jobs=1, progress=False, plots=False)
+    wall = time.time() - t0
+    return [{"method": method, "axis": axis, "track": r["track"], "fr": 100 * r["fall_rate"],
+             "sr": 100 * r["success_rate"], "time": r["time_mean"], "wall_s": wall / len(res.runs)}
+            for r in res.runs]
+
+
+def cells(methods, axes, full: bool) -> list[tuple[str, str]]:
+    out = []
+    for m in methods:
+        for a in axes:
+            if full or m not in TARGETS or a == "none" or a in TARGETS[m]:
+                out.append((m, a))
+    return out
+
+
+def table(rows: list[dict], methods, axes) -> str:
+    """Markdown: a row per method, a column per axis; each cell ``FR/SR time`` for 90ccw | 150zigzag."""
+    by = {(r["method"], r["axis"], r["track"]): r for r in rows}
+
+    def cell(m, a):
+        parts = []
+        for t in TRACKS:
+            r = by.get((m, a, t))
+            if r is None:
+                return "—"
+            tm = "—" if r["time"] is None else f"{r['time']:.2f}"
+            parts.append(f"{r['fr']:.0f}/{r['sr']:.0f} {tm}")
+        return " · ".join(parts)
+
+    head = "| method | " + " | ".join(axes) + " |"
+    lines = [head, "|" + "---|" * (len(axes) + 1)]
+    lines += ["| " + m + " | " + " | ".join(cell(m, a) for a in axes) + " |" for m in methods]
+    return "\n".join(lines)
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--episodes", type=int, default=64)
+    ap.add_argument("--seed", type=int, default=7)
+    ap.add_argument("--method", action="append", choices=list(METHODS), help="rows (repeatable; default all)")
+    ap.add_argument("--axis", action="append", choices=list(AXES), help="columns (repeatable; default all)")
+    ap.add_argument("--full", action="store_true", help="every method on every column")
+    ap.add_argument("--jobs", type=int, default=1, help="worker processes")
+    ap.add_argument("--json", default=None, help="write the rows here")
+    args = ap.parse_args()
+    methods = args.method or list(DEFAULT_METHODS)
+    axes = args.axis or list(AXES)
+    todo = cells(methods, axes, args.full)
+    t0 = time.time()
+    rows: list[dict] = []
+    with ProcessPoolExecutor(max(1, args.jobs)) as pool:
+        futures = [pool.submit(run_cell, m, a, args.episodes, args.seed) for m, a in todo]
+        for (m, a), fut in zip(todo, futures, strict=True):
+            part = fut.result()
+            rows += part
+            print(f"{m:18s} {a:12s} " + "  ".join(f"{r['track']} FR {r['fr']:.0f} SR {r['sr']:.0f} "
+                                                  f"t {r['time'] if r['time'] is None else round(r['time'], 2)}"
+                                                  for r in part), flush=True)
+    print(f"\n{args.episodes} episodes per cell, seed {args.seed}, {THRESHOLD}; each cell FR/SR [%] and mean time [s], "
+          f"90ccw · 150zigzag ({time.time() - t0:.0f} s wall)\n")
+    print(table(rows, methods, axes))
+    if args.json:
+        with open(args.json, "w") as fh:
+            json.dump(rows, fh, indent=1)
+
+
+if __name__ == "__main__":
+    main()
