@@ -3,10 +3,11 @@
     python benchmarks/bench_mpc_robust.py                       # the table (64 episodes per cell, seed 7)
     python benchmarks/bench_mpc_robust.py --episodes 8 --method off --method delay --axis latency=20
 
-Rows: the shipped MPC (``off``), each switch alone (``delay``: ``latency_s`` 0.02; ``observer``; ``torque``:
-torque-aware bounds and commands ÷ s with the motor strength s told: the cell's ``motor`` level, else 1;
-``friction``: the cone's μ 0.22, 0.55 × the worst floor at 0.4 × friction, and the planner's limits with
-it), and combined (``all-but-friction``: the first three; ``all``: the four, only with ``--method all``). Columns: the
+Rows: the shipped MPC (``off``), each switch alone (``delay``: ``latency_s`` 0.02, the reference × 0.83 and the
+MPC solved every 10 ms; ``observer``; ``torque``: torque-aware bounds and commands ÷ s with the motor strength s
+told: the cell's ``motor`` level, else 1; ``friction``: the cone's μ 0.22, 0.55 × the worst floor at 0.4 ×
+friction, and the planner's limits with it), and combined (``all-but-friction``: the first three; ``all``: the
+four, only with ``--method all``). Columns: the
 unperturbed evaluation and each stress level of issue #37 (latency 20 ms, motors 0.8 ×, payload 5 kg,
 push 1.5 m/s, friction 0.4 ×), on 90ccw and 150zigzag at (0.2 m, 30°)(0.5 m, 60°), seed 7: FR / SR [%] and
 the mean time [s]. Every cell runs in this process (``evaluate`` with ``MPCController`` instances);
@@ -34,17 +35,30 @@ def _motor(axis: str) -> float:
     return float(axis.split("=")[1]) if axis.startswith("motor=") else 1.0
 
 
-#: method → its RobustConfig in a cell of the given axis
+#: the delay switch's reference scale (3 → 2.5 m/s, 5 → 4.2 m/s²) and MPC rate (every 2nd 5-ms step: 100 Hz)
+DELAY = {"latency_s": 0.02, "reference_scale": 0.83}
+DELAY_MPC_EVERY = 2
+#: the friction switch's conservative μ: 0.55 / 0.6 × the lowest floor μ at 0.4 × friction (0.24)
+FRICTION_MU = 0.22
+
+
+def _config(delay=False, observer=False, torque=False, friction=False, axis="none") -> MPCControllerConfig:
+    """The shipped ``MPCControllerConfig`` with the named switches on, for a cell of ``axis`` (the torque
+    switch is told the motor strength: the cell's ``motor`` level, else 1)."""
+    rc = RobustConfig(**(DELAY if delay else {}), observer=observer, torque_bounds=torque,
+                      motor_strength=_motor(axis) if torque else 1.0, friction_mu=FRICTION_MU if friction else 0.0)
+    return MPCControllerConfig(robust=rc, mpc_every=DELAY_MPC_EVERY if delay else MPCControllerConfig.mpc_every)
+
+
+#: method → its config in a cell of the given axis
 METHODS = {
-    "off": lambda axis: RobustConfig(),
-    "delay": lambda axis: RobustConfig(latency_s=0.02),
-    "observer": lambda axis: RobustConfig(observer=True),
-    "torque": lambda axis: RobustConfig(torque_bounds=True, motor_strength=_motor(axis)),
-    "friction": lambda axis: RobustConfig(friction_mu=0.22),
-    "all-but-friction": lambda axis: RobustConfig(latency_s=0.02, observer=True, torque_bounds=True,
-                                                  motor_strength=_motor(axis)),
-    "all": lambda axis: RobustConfig(latency_s=0.02, observer=True, torque_bounds=True, motor_strength=_motor(axis),
-                                     friction_mu=0.22),
+    "off": lambda axis: _config(),
+    "delay": lambda axis: _config(delay=True),
+    "observer": lambda axis: _config(observer=True),
+    "torque": lambda axis: _config(torque=True, axis=axis),
+    "friction": lambda axis: _config(friction=True),
+    "all-but-friction": lambda axis: _config(delay=True, observer=True, torque=True, axis=axis),
+    "all": lambda axis: _config(True, True, True, True, axis),
 }
 #: the axes each switch alone is measured on (besides the unperturbed column) without ``--full``
 TARGETS = {"delay": ("latency=20",), "observer": ("payload=5", "motor=0.8", "push=1.5"),
@@ -57,7 +71,7 @@ def run_cell(method: str, axis: str, episodes: int, seed: int) -> list[dict]:
     """One method under one axis on both tracks: rows of FR, SR, time per track."""
     from smoothturn.eval.runner import evaluate
 
-    ctrl = MPCController(MPCControllerConfig(robust=METHODS[method](axis)))
+    ctrl = MPCController(METHODS[method](axis))
     t0 = time.time()
     res = evaluate([ctrl], tracks=list(TRACKS), thresholds=[THRESHOLD], episodes=episodes, seed=seed,
                    perturb=None if axis == "none" else axis, jobs=1, progress=False, plots=False)

@@ -34,7 +34,7 @@ def ref_ctrl():
 FEET = np.array([[0.17, 0.16, 0.02], [0.17, -0.16, 0.02], [-0.21, 0.16, 0.02], [-0.21, -0.16, 0.02]])
 
 
-def _problem(N, com=(0.0, 0.0, 0.3), x0_extra=None, v_ref=(0.0, 0.0)):
+def standing_problem(N, com=(0.0, 0.0, 0.3), x0_extra=None, v_ref=(0.0, 0.0)):
     com = np.asarray(com)
     r = np.tile((FEET - com).reshape(12, 1), (1, N))
     x0 = np.zeros(13)
@@ -49,11 +49,11 @@ def _problem(N, com=(0.0, 0.0, 0.3), x0_extra=None, v_ref=(0.0, 0.0)):
     return x0, xref, r, np.zeros(N)
 
 
-def _random_problems(rng, B, N):
+def random_problems(rng, B, N):
     probs = []
     for _ in range(B):
         extra = rng.normal(0, [0.2, 0.2, 0.3, 0.05, 0.05, 0.03, 1, 1, 2, 1, 1, 0.3])
-        x0, xref, r, yaw = _problem(N, x0_extra=extra, v_ref=rng.uniform(-3, 3, 2))
+        x0, xref, r, yaw = standing_problem(N, x0_extra=extra, v_ref=rng.uniform(-3, 3, 2))
         r = r + rng.normal(0, 0.03, r.shape)
         yaw = rng.uniform(-np.pi, np.pi) + np.cumsum(rng.normal(0, 0.1, N))
         xref[2] = yaw
@@ -66,7 +66,7 @@ def _random_problems(rng, B, N):
 @pytest.mark.parametrize("builder", ["condensed", "casadi"])
 def test_standing_qp_balances_gravity(ref_ctrl, builder):
     mpc = BatchedConvexMPC(ref_ctrl.mass, ref_ctrl.inertia_b, replace(ref_ctrl.cfg.mpc, qp_builder=builder))
-    x0, xref, r, yaw = _problem(mpc.cfg.horizon)
+    x0, xref, r, yaw = standing_problem(mpc.cfg.horizon)
     contacts = np.ones((mpc.cfg.horizon, 4), bool)
     forces, ok = mpc.solve(x0[None], xref[None], r[None], yaw[None], contacts[None])
     assert ok[0]
@@ -82,7 +82,7 @@ def test_friction_cone_and_swing_legs_hold(ref_ctrl):
     bmpc = BatchedConvexMPC(ref_ctrl.mass, ref_ctrl.inertia_b, cfg)
     rng = np.random.default_rng(0)
     mu, N = cfg.mu, cfg.horizon
-    x0, xref, r, yaw, contacts = _random_problems(rng, 20, N)
+    x0, xref, r, yaw, contacts = random_problems(rng, 20, N)
     bmpc.resize(20)
     bforces, bok = bmpc.solve(x0, xref, r, yaw, contacts)
     assert bok.all(), bmpc.last_status  # the QP is always feasible (f = 0): no fallback
@@ -123,7 +123,7 @@ def test_diamond_cone_is_mujocos_pyramid_and_holds_in_the_qp(ref_ctrl):
     cfg = replace(MPCConfig(), friction_cone="diamond", mu=0.55)
     bmpc = BatchedConvexMPC(ref_ctrl.mass, ref_ctrl.inertia_b, cfg)
     rng = np.random.default_rng(1)
-    x0, xref, r, yaw, contacts = _random_problems(rng, 12, cfg.horizon)
+    x0, xref, r, yaw, contacts = random_problems(rng, 12, cfg.horizon)
     x0[:, 9:11] += rng.uniform(-2, 2, (12, 2))  # hard pushes ask for large diagonal forces
     bmpc.resize(12)
     bforces, bok = bmpc.solve(x0, xref, r, yaw, contacts)
@@ -146,7 +146,7 @@ def test_batched_condensing_equals_casadi(ref_ctrl):
     mpc = ref_ctrl.mpc
     casadi = BatchedConvexMPC(mpc.mass, mpc.inertia_b, replace(mpc.cfg, qp_builder="casadi"))
     rng = np.random.default_rng(3)
-    x0, xref, r, yaw, _ = _random_problems(rng, 5, mpc.cfg.horizon)
+    x0, xref, r, yaw, _ = random_problems(rng, 5, mpc.cfg.horizon)
     H, g = condense_batch(mpc.mass, mpc.inertia_b, mpc.cfg, x0, xref, r, yaw, mpc.q, mpc.cfg.alpha)
     Hs, Hc, gc = casadi.matrices(x0, xref, r, yaw)
     assert not Hc.any()  # the CasADi builder gives each env's whole H
@@ -176,7 +176,7 @@ def test_qp_forces_do_not_depend_on_where_the_data_sit_in_memory(ref_ctrl):
     ~1e-9 N with the memory layout: docs/eval.md), so a Ray worker and a local one agree."""
     cfg = ref_ctrl.cfg.mpc
     B = 8
-    probs = _random_problems(np.random.default_rng(7), B, cfg.horizon)
+    probs = random_problems(np.random.default_rng(7), B, cfg.horizon)
     first = BatchedConvexMPC(ref_ctrl.mass, ref_ctrl.inertia_b, cfg)
     first.resize(B)
     Fa, oka = first.solve(*probs)
@@ -195,7 +195,7 @@ def test_batched_qp_matches_single_qp_and_is_independent_per_env(ref_ctrl):
     cfg = replace(ref_ctrl.cfg.mpc, eps_abs=1e-8)
     rng = np.random.default_rng(4)
     B = 6
-    x0, xref, r, yaw, contacts = _random_problems(rng, B, cfg.horizon)
+    x0, xref, r, yaw, contacts = random_problems(rng, B, cfg.horizon)
     batch = BatchedConvexMPC(ref_ctrl.mass, ref_ctrl.inertia_b, cfg)
     batch.resize(B)
     F, ok = batch.solve(x0, xref, r, yaw, contacts)
@@ -254,8 +254,8 @@ def test_stance_torque_is_jacobian_transpose_of_force():
     st = Simulation(1, SimConfig(dt=0.005, decimation=1, nthread=1), seed=0).reset()
     rng = np.random.default_rng(1)
     st.joint_pos[0] += rng.normal(0, 0.1, 12)
-    ctrl.reset(np.array([0]), _commands((0.0, 0.0, 0.0)), st)
-    cmd = ctrl.act(st, _commands((0.0, 0.0, 0.0)))
+    ctrl.reset(np.array([0]), goal_commands((0.0, 0.0, 0.0)), st)
+    cmd = ctrl.act(st, goal_commands((0.0, 0.0, 0.0)))
     assert ctrl.counters["mpc_solves"][0] == 1 and ctrl.gait.stance()[0].all()
     f = ctrl.forces[0, 0]  # (4, 3) the forces the stance legs apply now
     model = go2.build_pinocchio_model()
@@ -274,7 +274,7 @@ def test_stance_torque_is_jacobian_transpose_of_force():
             assert cmd.tau[0, 3 * i + j] == pytest.approx(-f[i] @ dp, rel=1e-4, abs=1e-5)
 
 
-def _commands(goal, B=1):
+def goal_commands(goal, B=1):
     g = np.tile(np.asarray(goal, dtype=float)[None, None], (B, 1, 1))
     return Commands(np.zeros((B, 1, 3)), g, np.ones(B, int), np.zeros(B, int), np.full(B, 10.0), np.full(B, 10.0))
 
@@ -282,7 +282,7 @@ def _commands(goal, B=1):
 def _simulate(ctrl, seconds, planner=None, goal=(0.0, 0.0, 0.0), B=1):
     sim = Simulation(B, SimConfig(dt=0.005, decimation=1, nthread=1), Randomization.evaluation(), seed=0)
     st = sim.reset()
-    cm = _commands(goal, B)
+    cm = goal_commands(goal, B)
     ctrl.reset(np.arange(B), cm, st)
     if planner is not None:
         ctrl.set_planner(planner)
@@ -317,7 +317,7 @@ def test_batched_trots_and_turns():
     ref = TwistReference(0.8, 0.0, 1.0, ramp=0.5)
     sim = Simulation(2, SimConfig(dt=0.005, decimation=1, nthread=1), Randomization.evaluation(), seed=0)
     st = sim.reset()
-    cm = _commands((0.0, 0.0, 0.0), 2)
+    cm = goal_commands((0.0, 0.0, 0.0), 2)
     ctrl.reset(np.arange(2), cm, st)
     ctrl.set_planner(ref)
     vx, wz = [], []
@@ -456,7 +456,7 @@ def test_batched_commands_equal_single_env_commands():
     singles = [MPCController(cfg) for _ in range(B)]
     sim = Simulation(B, SimConfig(dt=0.005, decimation=1, nthread=1), Randomization.evaluation(), seed=0)
     st = sim.reset(None, None, seeds=[np.random.SeedSequence([0, e]) for e in range(B)])
-    cm = _commands((0.0, 0.0, 0.0), B)
+    cm = goal_commands((0.0, 0.0, 0.0), B)
     twist = TwistReference(0.6, 0.1, 0.5, ramp=0.3)
     batch.reset(np.arange(B), cm, st)
     batch.set_planner(twist)
@@ -521,7 +521,7 @@ def test_bad_env_leaves_the_others_unchanged():
     B = 3
     sim = Simulation(B, SimConfig(dt=0.005, decimation=1, nthread=1), Randomization.evaluation(), seed=0)
     st = sim.reset(None, None, seeds=[np.random.SeedSequence([0, e]) for e in range(B)])
-    cm = _commands((1.0, 0.0, 0.0), B)
+    cm = goal_commands((1.0, 0.0, 0.0), B)
     a, b = MPCController(), MPCController()
     a.reset(np.arange(B), cm, st)
     keep = [0, 2]

@@ -51,7 +51,7 @@ from ..base import Commands, Controller, config_fingerprint
 from .config import MPCControllerConfig
 from .gait import GaitScheduler
 from .horizon import horizon_reference
-from .robust import DisturbanceObserver, RobustConfig, friction_planner, predict_state, srb_accelerations, torque_rows
+from .robust import DisturbanceObserver, RobustConfig, predict_state, robust_planner, srb_accelerations, torque_rows
 from .solver import BatchedConvexMPC
 from .swing import raibert_foothold, swing_point
 
@@ -102,10 +102,8 @@ class MPCController(Controller):
         self.nominal_feet_b = np.array([data.oMf[model.getFrameId(n)].translation[:2] - q0[:2]
                                         for n in go2.FOOT_NAMES])
         rob = cfg.robust
-        mpc_cfg, self.planner_cfg = cfg.mpc, cfg.planner
-        if rob.friction_mu > 0:
-            mpc_cfg = replace(cfg.mpc, mu=rob.friction_mu)
-            self.planner_cfg = friction_planner(cfg.planner, rob.friction_mu, cfg.mpc.mu)
+        mpc_cfg = replace(cfg.mpc, mu=rob.friction_mu) if rob.friction_mu > 0 else cfg.mpc
+        self.planner_cfg = robust_planner(cfg.planner, rob, cfg.mpc.mu)
         self.mpc = BatchedConvexMPC(self.mass, self.inertia_b, mpc_cfg, threads=cfg.qp_threads, backend=cfg.qp_backend)
         self.observer = DisturbanceObserver(rob.observer_time_constant, rob.observer_max_acc) if rob.observer else None
         self.gait = GaitScheduler(cfg.gait)
@@ -256,18 +254,13 @@ class MPCController(Controller):
             self.ref_pos[e] = self.ref_hold[e]
             self.ref_vel[e] = 0.0
 
-    def _kinematics(self, state: RobotState):
-        return self.kin.compute(state.base_pos_w, state.base_quat_w, state.base_lin_vel_b, state.base_ang_vel_b,
-                                state.joint_pos, state.joint_vel)
-
     def _act(self, state: RobotState, commands: Commands | None):
         cfg = self.cfg
-        observed = state
-        kin_obs = self._kinematics(state) if self.observer is not None else None
         if cfg.robust.latency_s > 0:  # act on the state at the time the command takes effect
             state = predict_state(state, cfg.robust.latency_s)
         t = state.time
-        kin = self._kinematics(state)
+        kin = self.kin.compute(state.base_pos_w, state.base_quat_w, state.base_lin_vel_b, state.base_ang_vel_b,
+                               state.joint_pos, state.joint_vel)
         finite = (np.isfinite(state.base_pos_w).all(1) & np.isfinite(state.base_quat_w).all(1)
                   & np.isfinite(state.base_lin_vel_b).all(1) & np.isfinite(state.base_ang_vel_b).all(1)
                   & np.isfinite(state.joint_pos).all(1) & np.isfinite(state.joint_vel).all(1))
@@ -307,14 +300,14 @@ class MPCController(Controller):
 
         if envs.size:
             if self.observer is not None:
-                omega_w = (kin_obs.R[envs] @ observed.base_ang_vel_b[envs][..., None])[..., 0]
-                self.observer.update(envs, observed.time[envs], omega_w, observed.base_lin_vel_w[envs])
+                omega_w = (kin.R[envs] @ state.base_ang_vel_b[envs][..., None])[..., 0]
+                self.observer.update(envs, state.time[envs], omega_w, state.base_lin_vel_w[envs])
             self._solve_mpc(envs, state, kin, stance)
         self.calls += 1
         tau, dq_des, kd, f_sent = self._joint_commands(t, kin, stance, prog, t_sw)
         if self.observer is not None:
-            lever = kin_obs.feet_w - kin_obs.com_w[:, None]
-            self.observer.record(*srb_accelerations(self.mass, self.inertia_b, kin_obs.R, lever, f_sent))
+            lever = kin.feet_w - kin.com_w[:, None]
+            self.observer.record(*srb_accelerations(self.mass, self.inertia_b, kin.R, lever, f_sent))
         out_ok = np.isfinite(tau).all(1) & np.isfinite(dq_des).all(1)
         self.counters["controller_errors"][finite & ~out_ok] += 1
         return tau, dq_des, kd, live & out_ok

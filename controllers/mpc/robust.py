@@ -3,9 +3,10 @@
 Each is off by default (the shipped MPC) and can be switched on alone:
 
 * **delay compensation** (``latency_s`` > 0): the controller acts on the state predicted
-  ``latency_s`` ahead (:func:`predict_state`): the trunk and the joints moved on at their measured
-  velocities and the clock advanced, so the gait schedule, the reference, the swing legs and the
-  MPC's initial state are those of the moment the command takes effect;
+  ``latency_s`` ahead (:func:`predict_state`): the clock advanced, so the gait schedule, the
+  reference and the swing trajectories are those of the moment the command takes effect, and the
+  joints moved on at their measured velocities; with ``reference_scale`` < 1 the reference is
+  slower (:func:`robust_planner`): at 20 ms the shipped limits leave no margin;
 * **disturbance observer** (``observer``): :class:`DisturbanceObserver` low-passes the gap between
   the measured trunk accelerations (linear and angular, world frame) and the SRB model's under the
   forces sent; the MPC's dynamics carry the estimate as a constant acceleration
@@ -18,7 +19,7 @@ Each is off by default (the shipped MPC) and can be switched on alone:
   without the bounds;
 * **friction-aware cone** (``friction_mu`` > 0): the MPC's pyramid uses this conservative μ, and the
   reference planner's acceleration, jerk and speed × yaw-rate limits shrink with it
-  (:func:`friction_planner`), so that the reference asks for no more than the floor can give.
+  (:func:`robust_planner`), so that the reference asks for no more than the floor can give.
 """
 from __future__ import annotations
 
@@ -28,7 +29,7 @@ from dataclasses import dataclass, replace
 import numpy as np
 
 from smoothturn import go2
-from smoothturn.geometry import cross, quat_rotate_inverse
+from smoothturn.geometry import cross
 from smoothturn.planners import PlannerConfig
 from smoothturn.sim import RobotState
 
@@ -39,9 +40,11 @@ from .srb import GRAVITY
 class RobustConfig:
     """The MPC's robustness switches (all off: the shipped MPC); see the module docstring."""
 
-    #: delay compensation: the sensing-to-actuation latency the state is predicted over [s] (0: off);
-    #: a multiple of the controller's 5-ms step
+    #: delay compensation: the sensing-to-actuation latency the state is predicted over [s] (0: off)
     latency_s: float = 0.0
+    #: the reference planner's speed, acceleration and jerk limits × this (the shipped MPC at 3 m/s has
+    #: no margin left for a 20-ms latency)
+    reference_scale: float = 1.0
     observer: bool = False  #: disturbance observer on the trunk's linear and angular accelerations
     observer_time_constant: float = 0.25  #: its low-pass time constant [s]
     #: bounds on the estimate: linear [m/s²] and angular [rad/s²] (a push is an impulse, not a load)
@@ -59,6 +62,8 @@ class RobustConfig:
             raise ValueError(f"RobustConfig.latency_s must be finite and >= 0, got {self.latency_s!r}")
         if not self.motor_strength > 0:
             raise ValueError(f"RobustConfig.motor_strength must be > 0, got {self.motor_strength!r}")
+        if not 0 < self.reference_scale <= 1:
+            raise ValueError(f"RobustConfig.reference_scale must be in (0, 1], got {self.reference_scale!r}")
         if not self.friction_mu >= 0:
             raise ValueError(f"RobustConfig.friction_mu must be >= 0, got {self.friction_mu!r}")
         object.__setattr__(self, "observer_max_acc", tuple(float(a) for a in self.observer_max_acc))
@@ -76,32 +81,17 @@ def srb_accelerations(mass: float, inertia_b: np.ndarray, R: np.ndarray, r: np.n
     return ang, lin
 
 
-def _quat_step(quat: np.ndarray, omega_b: np.ndarray, h: float) -> np.ndarray:
-    """Unit quaternions ``(B, 4)`` turned by the body rates ``omega_b (B, 3)`` for ``h`` seconds."""
-    angle = np.linalg.norm(omega_b, axis=1, keepdims=True) * h
-    axis = omega_b / np.maximum(np.linalg.norm(omega_b, axis=1, keepdims=True), 1e-12)
-    dq = np.column_stack([np.cos(angle / 2), axis * np.sin(angle / 2)])
-    w1, v1, w2, v2 = quat[:, :1], quat[:, 1:], dq[:, :1], dq[:, 1:]
-    q = np.column_stack([w1 * w2 - np.sum(v1 * v2, 1, keepdims=True), w1 * v2 + w2 * v1 + cross(v1, v2)])
-    return q / np.linalg.norm(q, axis=1, keepdims=True)
-
-
 def predict_state(state: RobotState, ahead: float) -> RobotState:
-    """``state`` predicted ``ahead`` seconds on (delay compensation): the trunk at its measured linear and
-    angular velocities (the position integrated, the orientation turned on the rotation group), the
-    joints at theirs, the clock advanced. Velocities, contacts, forces and the fallen flag are the
-    measured ones.
+    """``state`` as the controller takes it ``ahead`` seconds on (delay compensation): the clock advanced
+    and the joints moved on at their measured velocities; the trunk's state as measured.
 
-    Constant velocities, not the SRB model under the forces sent: on a trot over 20 ms the model's
-    prediction missed the measured roll rate by ~2.5× more than holding it did (the MPC's inertia is
-    deliberately small, and the legs' reaction is not in the model), and the vertical velocity by ~1.5×.
+    The joints carry the legs' fast loops (swing tracking, touch-down) and the schedule the clock;
+    the trunk is left as read: moving it on too, at its measured velocities or by the SRB model
+    under the forces sent, made the falls more frequent on 90ccw under 20 ms (3 of 4 episodes
+    against none, reference scaled 0.83; the model's roll rate 20 ms on missed the measured by ~2.5×
+    more than holding it did: the MPC's inertia is deliberately small).
     """
-    quat = _quat_step(state.base_quat_w, state.base_ang_vel_b, ahead)
-    vel = state.base_lin_vel_w
-    return replace(state, time=state.time + ahead, base_pos_w=state.base_pos_w + vel * ahead, base_quat_w=quat,
-                   base_lin_vel_b=quat_rotate_inverse(quat, vel),
-                   projected_gravity_b=quat_rotate_inverse(quat, np.broadcast_to([0.0, 0.0, -1.0], vel.shape)),
-                   joint_pos=state.joint_pos + state.joint_vel * ahead)
+    return replace(state, time=state.time + ahead, joint_pos=state.joint_pos + state.joint_vel * ahead)
 
 
 class DisturbanceObserver:
@@ -158,17 +148,25 @@ class DisturbanceObserver:
 
 
 def torque_rows(jac_w: np.ndarray, strength: float) -> tuple[np.ndarray, np.ndarray]:
-    """Per leg ``(A (B, 4, 3, 3), b (4, 3))`` with ``|A f| ≤ b`` ⇔ the joint torques ``−J_legᵀ f`` of foot
-    force ``f`` within ``strength ×`` the Go2's torque limits (``jac_w (B, 4, 3, 3)`` world-aligned)."""
-    return np.swapaxes(jac_w, -1, -2), strength * go2.TORQUE_LIMIT.reshape(4, 3)
+    """Per leg ``(A (B, 4, 3, 3), b (B, 4, 3))`` with ``|A f| ≤ b`` ⇔ the joint torques ``−J_legᵀ f`` of foot
+    force ``f`` within ``strength ×`` the Go2's torque limits (``jac_w (B, 4, 3, 3)`` world-aligned).
+
+    Each row is ``J`` 's column over its length (a force [N] along it, bounded by τ_max / length): rows
+    in N·m of lever arms ~0.2 m made proxsuite report feasible QPs (f = 0 is feasible) infeasible."""
+    A = np.swapaxes(jac_w, -1, -2)
+    norm = np.maximum(np.linalg.norm(A, axis=-1), 1e-9)
+    return A / norm[..., None], strength * go2.TORQUE_LIMIT.reshape(4, 3) / norm
 
 
-def friction_planner(planner: PlannerConfig, mu: float, mu_nominal: float) -> PlannerConfig:
-    """``planner`` with its planar acceleration and jerk scaled by ``mu / mu_nominal`` (when below 1) and its
-    speed × yaw-rate product (the centripetal acceleration) bounded by the scaled acceleration."""
-    k = min(1.0, mu / mu_nominal)
-    if k >= 1.0:
-        return planner
+def robust_planner(planner: PlannerConfig, cfg: RobustConfig, mu_nominal: float) -> PlannerConfig:
+    """``planner`` under ``cfg``: speed, acceleration and jerk limits × ``reference_scale``; with
+    ``friction_mu`` below ``mu_nominal`` the acceleration and jerk × ``friction_mu / mu_nominal`` as well and
+    the speed × yaw-rate product (the centripetal acceleration) bounded by the scaled acceleration."""
     lim = planner.limits
-    limits = replace(lim, a_max=lim.a_max * k, j_max=lim.j_max * k)
-    return replace(planner, limits=limits, turn_speed_product=min(planner.turn_speed_product, limits.a_max))
+    k_v = cfg.reference_scale
+    k_a = k_v * (min(1.0, cfg.friction_mu / mu_nominal) if cfg.friction_mu > 0 else 1.0)
+    if k_v == 1.0 and k_a == 1.0:
+        return planner
+    limits = replace(lim, v_max=lim.v_max * k_v, a_max=lim.a_max * k_a, j_max=lim.j_max * k_a)
+    turn = min(planner.turn_speed_product, limits.a_max) if k_a < k_v else planner.turn_speed_product
+    return replace(planner, limits=limits, corner_speed_max=planner.corner_speed_max * k_v, turn_speed_product=turn)

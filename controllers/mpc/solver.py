@@ -65,9 +65,9 @@ def _row_violation(x: np.ndarray, cons) -> float:
 
 def within_torque(f: np.ndarray, A: np.ndarray, b: np.ndarray) -> np.ndarray:
     """Forces ``f (E, N, 4, 3)`` with each foot's scaled down (direction kept) until ``|A_leg f| ≤ b_leg``
-    (``A (E, 4, 3, 3)``, ``b (4, 3)``): within the friction cone and the torque bounds at once."""
+    (``A (E, 4, 3, 3)``, ``b (E, 4, 3)``): within the friction cone and the torque bounds at once."""
     tau = np.abs((A[:, None] @ f[..., None])[..., 0])  # (E, N, 4, 3)
-    scale = np.minimum(1.0, (b / np.maximum(tau, 1e-12)).min(-1))
+    scale = np.minimum(1.0, (b[:, None] / np.maximum(tau, 1e-12)).min(-1))
     return f * scale[..., None]
 
 
@@ -153,7 +153,7 @@ class BatchedConvexMPC:
         ``contacts (E, N, 4)`` bool stance schedule, for those E envs (``envs`` indexes this
         object's per-env memory). ``ok[e]`` False: env e got the fallback. ``disturbance (E, 6)``:
         constant accelerations in the dynamics (:func:`.srb.condense_blocks`); ``torque``: ``(A (E, 4,
-        3, 3), b (4, 3))`` of :func:`.robust.torque_rows`, the rows ``|A_leg f| ≤ b_leg`` added for
+        3, 3), b (E, 4, 3))`` of :func:`.robust.torque_rows`, the rows ``|A_leg f| ≤ b_leg`` added for
         every stance foot-step (and the fallback's forces scaled into them).
         """
         N = self.cfg.horizon
@@ -177,7 +177,7 @@ class BatchedConvexMPC:
         if bad.size:
             forces[bad] = self._fallback(envs[bad], contacts[bad], shifted[bad], static[bad])
             if torque is not None:
-                forces[bad] = within_torque(forces[bad], torque[0][bad], torque[1])
+                forces[bad] = within_torque(forces[bad], torque[0][bad], torque[1][bad])
         self.prev_u[envs] = forces
         self.has_prev[envs] = True
         return forces, ok
@@ -204,7 +204,7 @@ class BatchedConvexMPC:
                 x_ws = np.clip(warm[e].reshape(-1)[idx], -cfg.mu * cfg.fz_max, cfg.fz_max) if attempt == 0 else None
                 legs = np.flatnonzero(flat[e]) % 4
                 cons = self._constraints(idx.size // 3) if torque is None else \
-                    torque_constraints(self._constraints(idx.size // 3), torque[0][e, legs], torque[1][legs])
+                    torque_constraints(self._constraints(idx.size // 3), torque[0][e, legs], torque[1][e, legs])
                 jobs.append((Hs[e][sel] + Hc[sel], g[e, idx], cons, x_ws))
             failed = []
             for e, (x, st), job in zip(todo, self._solve_many(jobs), jobs, strict=True):

@@ -1,0 +1,195 @@
+"""The MPC's robustness switches (controllers/mpc/robust.py): delay prediction, the disturbance observer
+in the QP's dynamics and its estimate of an added mass, torque-aware force bounds, the friction-aware cone."""
+from dataclasses import replace
+
+import numpy as np
+import pytest
+from test_mpc import goal_commands, random_problems, standing_problem
+
+from smoothturn import go2
+from smoothturn.controllers.mpc import BatchedConvexMPC, MPCController, MPCControllerConfig, condense_batch
+from smoothturn.controllers.mpc.robust import DisturbanceObserver, RobustConfig, predict_state, torque_rows
+from smoothturn.controllers.mpc.srb import GRAVITY
+from smoothturn.sim import Randomization, SimConfig, Simulation
+
+
+@pytest.fixture(scope="module")
+def ctrl():
+    return MPCController()
+
+
+def _state(seed=0):
+    sim = Simulation(1, SimConfig(dt=0.005, decimation=1, nthread=1), Randomization.evaluation(), seed=seed)
+    return sim, sim.reset()
+
+
+def test_delay_prediction_moves_the_clock_and_the_joints_on():
+    """20 ms ahead: the clock + L, the joints + q̇ L (hand-integrated), the trunk as measured."""
+    _, st = _state()
+    st = replace(st, base_lin_vel_w=np.array([[1.5, -0.4, 0.1]]), base_ang_vel_b=np.array([[0.5, -1.0, 3.0]]),
+                 joint_vel=np.linspace(-8, 8, 12)[None])
+    L = 0.02
+    p = predict_state(st, L)
+    np.testing.assert_allclose(p.joint_pos, st.joint_pos + st.joint_vel * L, atol=1e-12)
+    np.testing.assert_allclose(p.time, st.time + L)
+    for name in ("base_pos_w", "base_quat_w", "base_lin_vel_w", "base_ang_vel_b", "joint_vel", "foot_contact"):
+        np.testing.assert_array_equal(getattr(p, name), getattr(st, name))
+
+
+def test_delay_compensation_advances_the_schedule():
+    """With ``latency_s`` the gait clock and the MPC's solve time run ``latency_s`` ahead of the state read."""
+    _, st = _state()
+    c = MPCController(MPCControllerConfig(robust=RobustConfig(latency_s=0.02)))
+    c.reset(None, goal_commands((0.0, 0.0, 0.0)), st)
+    c.act(st, goal_commands((0.0, 0.0, 0.0)))
+    np.testing.assert_allclose(c.gait.t_last, st.time + 0.02)
+    np.testing.assert_allclose(c.t_solve, st.time + 0.02)
+
+
+def test_disturbance_enters_the_dynamics_as_a_constant_acceleration(ctrl):
+    """``disturbance`` changes g, not H, equally in the numpy condensing and the CasADi definition, and a
+    standing QP told of a downward 2 m/s² pushes that much harder: Σ f_z = m (g + 2)."""
+    mpc = ctrl.mpc
+    rng = np.random.default_rng(5)
+    x0, xref, r, yaw, _ = random_problems(rng, 3, mpc.cfg.horizon)
+    d = rng.normal(0, 2.0, (3, 6))
+    H0, g0 = condense_batch(mpc.mass, mpc.inertia_b, mpc.cfg, x0, xref, r, yaw, mpc.q, mpc.cfg.alpha)
+    H, g = condense_batch(mpc.mass, mpc.inertia_b, mpc.cfg, x0, xref, r, yaw, mpc.q, mpc.cfg.alpha, d)
+    np.testing.assert_array_equal(H, H0)
+    assert np.abs(g - g0).max() > 1.0
+    casadi = BatchedConvexMPC(mpc.mass, mpc.inertia_b, replace(mpc.cfg, qp_builder="casadi"))
+    _, _, gc = casadi.matrices(x0, xref, r, yaw, d)
+    np.testing.assert_allclose(g, gc, rtol=1e-10, atol=1e-12 * np.abs(gc).max())
+    solver = BatchedConvexMPC(mpc.mass, mpc.inertia_b, mpc.cfg)
+    x0, xref, r, yaw = standing_problem(mpc.cfg.horizon)
+    contacts = np.ones((1, mpc.cfg.horizon, 4), bool)
+    dist = np.array([[0.0, 0.0, 0.0, 0.0, 0.0, -2.0]])
+    forces, ok = solver.solve(x0[None], xref[None], r[None], yaw[None], contacts, disturbance=dist)
+    assert ok[0]
+    np.testing.assert_allclose(forces[0, 0, :, 2].sum(), mpc.mass * (GRAVITY + 2.0), rtol=0.01)
+
+
+def test_torque_bounds_hold_in_the_qp(ctrl):
+    """Random demanding QPs with the stand pose's leg Jacobians and half-strength motors: every stance force
+    maps to joint torques |J_legᵀ f| ≤ 0.5 τ_max, the fallback's too (without the rows they go past it)."""
+    N = ctrl.cfg.mpc.horizon
+    _, st = _state()
+    kin = ctrl.kin.compute(st.base_pos_w, st.base_quat_w, st.base_lin_vel_b, st.base_ang_vel_b, st.joint_pos,
+                           st.joint_vel)
+    rng = np.random.default_rng(1)
+    x0, xref, r, yaw, contacts = random_problems(rng, 12, N)
+    xref[:, 9:11] *= 3.0  # hard accelerations: large forces
+    J = np.repeat(kin.jac_w, 12, axis=0)  # (12, 4, 3, 3)
+    solver = BatchedConvexMPC(ctrl.mass, ctrl.inertia_b, ctrl.cfg.mpc)
+    solver.resize(12)
+    free, _ = solver.solve(x0, xref, r, yaw, contacts)
+    solver.reset()
+    forces, ok = solver.solve(x0, xref, r, yaw, contacts, torque=torque_rows(J, 0.5))
+    limit = 0.5 * go2.TORQUE_LIMIT.reshape(4, 3)
+
+    def tau(f):  # |J_legᵀ f| per env, step, leg, joint
+        return np.abs((np.swapaxes(J, -1, -2)[:, None] @ f[..., None])[..., 0])
+
+    assert (tau(free) > limit * 1.05).any()  # the bound binds
+    assert ok.mean() >= 0.75, solver.last_status
+    assert (tau(forces) <= limit + 0.05).all()
+    assert (np.abs(forces[..., :2]).sum(-1) <= ctrl.cfg.mpc.mu * forces[..., 2] + 1e-2).all()  # the cone still holds
+
+
+def test_reference_scale_slows_the_planner():
+    """``reference_scale`` 0.8: speed, acceleration, jerk and corner-speed limits × 0.8, yaw limits kept."""
+    base = MPCControllerConfig()
+    c = MPCController(MPCControllerConfig(robust=RobustConfig(reference_scale=0.8)))
+    lim, lim0 = c.planner_cfg.limits, base.planner.limits
+    for name in ("v_max", "a_max", "j_max"):
+        assert getattr(lim, name) == pytest.approx(0.8 * getattr(lim0, name))
+    assert c.planner_cfg.corner_speed_max == pytest.approx(0.8 * base.planner.corner_speed_max)
+    assert lim.yaw_rate_max == lim0.yaw_rate_max
+    assert c._make_planner().config.limits == lim
+
+
+def test_friction_cone_is_the_conservative_mu_and_the_planner_follows():
+    """``friction_mu`` 0.2: the QP's forces keep |f_x| + |f_y| ≤ 0.2 f_z (a sideways push asked for more),
+    and the reference's acceleration shrinks with μ, its speed × yaw-rate bounded by it."""
+    base = MPCControllerConfig()
+    c = MPCController(MPCControllerConfig(robust=RobustConfig(friction_mu=0.2)))
+    assert c.mpc.cfg.mu == 0.2
+    k = 0.2 / base.mpc.mu
+    assert c.planner_cfg.limits.a_max == pytest.approx(base.planner.limits.a_max * k)
+    assert c.planner_cfg.turn_speed_product == pytest.approx(base.planner.limits.a_max * k)
+    N = base.mpc.horizon
+    x0, xref, r, yaw = standing_problem(N, v_ref=(2.0, 1.5))
+    contacts = np.ones((1, N, 4), bool)
+    forces, ok = c.mpc.solve(x0[None], xref[None], r[None], yaw[None], contacts)
+    f = forces[0]
+    assert ok[0]
+    assert (np.abs(f[..., :2]).sum(-1) <= 0.2 * f[..., 2] + 1e-2).all()
+    assert np.abs(f[..., :2]).sum(-1).max() > 0.15 * f[..., 2].max()  # the cone is what bounds them
+
+
+def test_observer_estimates_a_constant_acceleration():
+    """Measurements that accelerate 1.5 m/s² less than the model says: the estimate converges to −1.5
+    (first order, time constant τ), and stays within the bounds."""
+    obs = DisturbanceObserver(0.1, (3.0, 30.0))
+    obs.resize(1)
+    v = 0.0
+    for k in range(40):
+        obs.record(np.zeros((1, 3)), np.array([[0.0, 0.0, 1.0]]))
+        obs.update(np.array([0]), np.array([k * 0.025]), np.zeros((1, 3)), np.array([[0.0, 0.0, v]]))
+        v += (1.0 - 1.5) * 0.025
+    np.testing.assert_allclose(obs.estimate[0], [0, 0, 0, 0, 0, -1.5], atol=0.02)
+    obs.update(np.array([0]), np.array([1.1]), np.zeros((1, 3)), np.array([[50.0, 0.0, v]]))  # a push
+    assert obs.estimate[0, 3] <= 3.0 + 1e-12
+
+
+def _stand(added: float, observer: bool):
+    """A 1.5-s stand with ``added`` kg on the trunk: the controller and the mean height of the last 0.3 s."""
+    sim = Simulation(1, SimConfig(dt=0.005, decimation=1, nthread=1),
+                     replace(Randomization.evaluation(), added_mass=(added, added)), seed=0)
+    st = sim.reset()
+    c = MPCController(MPCControllerConfig(robust=RobustConfig(observer=observer)))
+    cm = goal_commands((0.0, 0.0, 0.0))
+    c.reset(None, cm, st)
+    h = []
+    for _ in range(300):
+        st = sim.step(c.act(st, cm))
+        h.append(st.base_pos_w[0, 2])
+    return c, float(np.mean(h[-60:]))
+
+
+@pytest.mark.slow
+def test_observer_finds_an_added_mass_in_a_stand():
+    """4 kg on the trunk, standing 1.5 s: the observer's vertical estimate moves by the payload's −Δm g / m
+    (±15 %) from the unloaded stand's (the legs' own weight, which the stance torques leave out, is
+    there in both), and the base sags under the load less than half as much as without the observer."""
+    added = 4.0
+    unloaded, h0 = _stand(0.0, True)
+    loaded, h_on = _stand(added, True)
+    _, h_off = _stand(added, False)
+    shift = loaded.observer.estimate[0, 5] - unloaded.observer.estimate[0, 5]
+    assert shift == pytest.approx(-added * GRAVITY / loaded.mass, rel=0.15)
+    assert abs(h_on - h0) < 0.5 * abs(h_off - h0)
+
+
+def test_switches_change_the_fingerprint_and_off_keeps_it(ctrl):
+    """Each switch is part of the controller's identity (cached cells differ); all off is the shipped MPC's."""
+    prints = {MPCController(MPCControllerConfig(robust=rc)).fingerprint()
+              for rc in (RobustConfig(latency_s=0.02), RobustConfig(observer=True),
+                         RobustConfig(torque_bounds=True), RobustConfig(friction_mu=0.3))}
+    assert len(prints) == 4 and ctrl.fingerprint() not in prints
+    assert MPCController(MPCControllerConfig(robust=RobustConfig())).fingerprint() == ctrl.fingerprint()
+    with pytest.raises(ValueError, match="latency_s"):
+        RobustConfig(latency_s=-0.01)
+
+
+def test_known_motor_strength_divides_the_commands():
+    """Motors told to be at 0.8 ×: the same state gives the shipped torques ÷ 0.8 (clipped to the limits)."""
+    _, st = _state()
+    cm = goal_commands((0.0, 0.0, 0.0))
+    out = []
+    for s in (1.0, 0.8):
+        c = MPCController(MPCControllerConfig(robust=RobustConfig(motor_strength=s)))
+        c.reset(None, cm, st)
+        out.append(c.act(st, cm))
+    np.testing.assert_allclose(out[1].tau, np.clip(out[0].tau / 0.8, -go2.TORQUE_LIMIT, go2.TORQUE_LIMIT))
+    assert np.abs(out[0].tau).max() > 1.0
