@@ -4,10 +4,10 @@
     python benchmarks/bench_mpc_robust.py --episodes 8 --method off --method delay --axis latency=20
 
 Rows: the shipped MPC (``off``), each switch alone (``delay``: ``latency_s`` 0.02, the reference × 0.83 and the
-MPC solved every 10 ms; ``observer``; ``torque``: torque-aware bounds and commands ÷ s with the motor strength s
-told: the cell's ``motor`` level, else 1; ``friction``: the cone's μ 0.22, 0.55 × the worst floor at 0.4 ×
-friction, and the planner's limits with it), and combined (``all-but-friction``: the first three; ``all``: the
-four, only with ``--method all``). Columns: the
+MPC solved every 10 ms; ``observer``; ``mass``: the mass estimate from the foot forces; ``torque``: torque-aware
+bounds and commands ÷ s with the motor strength s told: the cell's ``motor`` level, else 1; ``friction``: the
+cone's μ 0.22, 0.55 × the worst floor at 0.4 × friction, and the planner's limits with it), and combined
+(``all-but-friction``: all but the friction cone; ``all``: the five, only with ``--method all``). Columns: the
 unperturbed evaluation and each stress level of issue #37 (latency 20 ms, motors 0.8 ×, payload 5 kg,
 push 1.5 m/s, friction 0.4 ×), on 90ccw and 150zigzag at (0.2 m, 30°)(0.5 m, 60°), seed 7: FR / SR [%] and
 the mean time [s]. Every cell runs in this process (``evaluate`` with ``MPCController`` instances);
@@ -22,8 +22,7 @@ import json
 import time
 from concurrent.futures import ProcessPoolExecutor
 
-from smoothturn.controllers.mpc import MPCController, MPCControllerConfig
-from smoothturn.controllers.mpc.robust import RobustConfig
+from smoothturn.controllers.mpc import MPCController, MPCControllerConfig, RobustConfig
 
 TRACKS = ("90ccw", "150zigzag")
 THRESHOLD = "0.2,30,0.5,60"
@@ -42,10 +41,10 @@ DELAY_MPC_EVERY = 2
 FRICTION_MU = 0.22
 
 
-def _config(delay=False, observer=False, torque=False, friction=False, axis="none") -> MPCControllerConfig:
+def _config(delay=False, observer=False, mass=False, torque=False, friction=False, axis="none") -> MPCControllerConfig:
     """The shipped ``MPCControllerConfig`` with the named switches on, for a cell of ``axis`` (the torque
     switch is told the motor strength: the cell's ``motor`` level, else 1)."""
-    rc = RobustConfig(**(DELAY if delay else {}), observer=observer, torque_bounds=torque,
+    rc = RobustConfig(**(DELAY if delay else {}), observer=observer, mass_estimate=mass, torque_bounds=torque,
                       motor_strength=_motor(axis) if torque else 1.0, friction_mu=FRICTION_MU if friction else 0.0)
     return MPCControllerConfig(robust=rc, mpc_every=DELAY_MPC_EVERY if delay else MPCControllerConfig.mpc_every)
 
@@ -55,16 +54,17 @@ METHODS = {
     "off": lambda axis: _config(),
     "delay": lambda axis: _config(delay=True),
     "observer": lambda axis: _config(observer=True),
+    "mass": lambda axis: _config(mass=True),
     "torque": lambda axis: _config(torque=True, axis=axis),
     "friction": lambda axis: _config(friction=True),
-    "all-but-friction": lambda axis: _config(delay=True, observer=True, torque=True, axis=axis),
-    "all": lambda axis: _config(True, True, True, True, axis),
+    "all-but-friction": lambda axis: _config(delay=True, observer=True, mass=True, torque=True, axis=axis),
+    "all": lambda axis: _config(True, True, True, True, True, axis),
 }
 #: the axes each switch alone is measured on (besides the unperturbed column) without ``--full``
-TARGETS = {"delay": ("latency=20",), "observer": ("payload=5", "motor=0.8", "push=1.5"),
+TARGETS = {"delay": ("latency=20",), "observer": ("payload=5", "motor=0.8", "push=1.5"), "mass": ("payload=5",),
            "torque": ("motor=0.8",), "friction": ("friction=0.4",)}
 #: the rows of the default table (``all``, the friction cone everywhere, only with ``--method all``)
-DEFAULT_METHODS = ("off", "delay", "observer", "torque", "friction", "all-but-friction")
+DEFAULT_METHODS = ("off", "delay", "observer", "mass", "torque", "friction", "all-but-friction")
 
 
 def run_cell(method: str, axis: str, episodes: int, seed: int) -> list[dict]:

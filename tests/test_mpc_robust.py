@@ -96,6 +96,24 @@ def test_torque_bounds_hold_in_the_qp(ctrl):
     assert (np.abs(forces[..., :2]).sum(-1) <= ctrl.cfg.mpc.mu * forces[..., 2] + 1e-2).all()  # the cone still holds
 
 
+def test_fallback_forces_are_scaled_into_the_torque_bounds(ctrl):
+    """A failed QP's fallback (previous solution or static stance) keeps each foot's force direction and is
+    shrunk until |J_legᵀ f| ≤ s τ_max: here the static stance at 0.1 × motors."""
+    _, st = _state()
+    kin = ctrl.kin.compute(st.base_pos_w, st.base_quat_w, st.base_lin_vel_b, st.base_ang_vel_b, st.joint_pos,
+                           st.joint_vel)
+    N = ctrl.cfg.mpc.horizon
+    solver = BatchedConvexMPC(ctrl.mass, ctrl.inertia_b, ctrl.cfg.mpc)
+    x0, xref, r, yaw = standing_problem(N)
+    x0[3] = np.nan  # non-finite data: the fallback
+    forces, ok = solver.solve(x0[None], xref[None], r[None], yaw[None], np.ones((1, N, 4), bool),
+                              torque=torque_rows(kin.jac_w, 0.1))
+    assert not ok[0] and solver.fallback_static_count[0] == 1
+    tau = np.abs((np.swapaxes(kin.jac_w, -1, -2)[:, None] @ forces[..., None])[..., 0])
+    assert (tau <= 0.1 * go2.TORQUE_LIMIT.reshape(4, 3) + 1e-9).all()
+    assert (forces[..., 2] > 1.0).all()  # shrunk, not dropped
+
+
 def test_reference_scale_slows_the_planner():
     """``reference_scale`` 0.8: speed, acceleration, jerk and corner-speed limits × 0.8, yaw limits kept."""
     base = MPCControllerConfig()

@@ -4,7 +4,9 @@ Submodules: :mod:`.srb` (the single-rigid-body condensed QP: its CasADi definiti
 numpy condensing), :mod:`.solver` (B envs' QPs solved by proxsuite, with fallbacks), :mod:`.gait`
 (trot scheduler), :mod:`.swing` (Raibert footholds, swing trajectories), :mod:`.horizon` (the MPC's
 reference from a planner), :mod:`.config` (:class:`MPCControllerConfig`), :mod:`.controller`
-(:class:`MPCController`), :mod:`.reference` (a constant-twist reference for tests and benchmarks).
+(:class:`MPCController`), :mod:`.reference` (a constant-twist reference for tests and benchmarks),
+:mod:`.robust` (:class:`RobustConfig`: delay compensation, disturbance observer, torque-aware force
+bounds, friction-aware cone; all off by default).
 """
 from smoothturn.kinematics import LegKinematics
 
@@ -12,6 +14,7 @@ from ..base import register
 from .config import MPCControllerConfig, mpc_planner_config
 from .controller import MPCController
 from .gait import GaitConfig, GaitScheduler
+from .robust import RobustConfig
 from .solver import BatchedConvexMPC
 from .srb import MPCConfig, build_qp_function, condense_batch, friction_pyramid
 from .swing import SwingConfig, raibert_foothold, swing_point
@@ -20,5 +23,5 @@ register("mpc", MPCController, default=True)
 register("mpc-stop", lambda: MPCController(stop_and_go=True), default=True)
 
 __all__ = ["BatchedConvexMPC", "GaitConfig", "GaitScheduler", "LegKinematics", "MPCConfig", "MPCController",
-           "MPCControllerConfig", "SwingConfig", "build_qp_function", "condense_batch", "friction_pyramid",
-           "mpc_planner_config", "raibert_foothold", "swing_point"]
+           "MPCControllerConfig", "RobustConfig", "SwingConfig", "build_qp_function", "condense_batch",
+           "friction_pyramid", "mpc_planner_config", "raibert_foothold", "swing_point"]

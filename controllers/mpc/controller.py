@@ -34,6 +34,10 @@ The planner is :class:`smoothturn.planners.LookaheadPlanner` (``mpc``) or
 * an exception in the vectorized code returns a PD stand command for every env (``controller_errors``).
 
 All are counted per env in :meth:`MPCController.episode_events`.
+
+``MPCControllerConfig.robust`` (:mod:`.robust`, all off by default) adds delay compensation (the state
+taken ``latency_s`` ahead), a disturbance observer in the QP's dynamics, torque-aware force bounds (and
+commands ÷ a known motor strength) and a conservative friction cone with the reference slowed to it.
 """
 from __future__ import annotations
 
@@ -51,7 +55,15 @@ from ..base import Commands, Controller, config_fingerprint
 from .config import MPCControllerConfig
 from .gait import GaitScheduler
 from .horizon import horizon_reference
-from .robust import DisturbanceObserver, RobustConfig, predict_state, robust_planner, srb_accelerations, torque_rows
+from .robust import (
+    DisturbanceObserver,
+    MassEstimator,
+    RobustConfig,
+    predict_state,
+    robust_planner,
+    srb_accelerations,
+    torque_rows,
+)
 from .solver import BatchedConvexMPC
 from .swing import raibert_foothold, swing_point
 
@@ -106,6 +118,7 @@ class MPCController(Controller):
         self.planner_cfg = robust_planner(cfg.planner, rob, cfg.mpc.mu)
         self.mpc = BatchedConvexMPC(self.mass, self.inertia_b, mpc_cfg, threads=cfg.qp_threads, backend=cfg.qp_backend)
         self.observer = DisturbanceObserver(rob.observer_time_constant, rob.observer_max_acc) if rob.observer else None
+        self.weigher = MassEstimator(self.mass, rob.mass_time_constant) if rob.mass_estimate else None
         self.gait = GaitScheduler(cfg.gait)
         self._shared_planner = planner
         self.planners: list = []
@@ -130,8 +143,9 @@ class MPCController(Controller):
         self.ref_hold = np.zeros((B, 3))
         self.counters = {k: np.zeros(B, dtype=int) for k in _COUNTERS}
         self.planners = [self._shared_planner] * B
-        if self.observer is not None:
-            self.observer.resize(B)
+        for est in (self.observer, self.weigher):
+            if est is not None:
+                est.resize(B)
 
     def _make_planner(self) -> LookaheadPlanner:
         return StopAndGoPlanner(self.planner_cfg) if self.stop_and_go else LookaheadPlanner(self.planner_cfg)
@@ -154,8 +168,9 @@ class MPCController(Controller):
         self.holding[ids] = False
         for k in self.counters:
             self.counters[k][ids] = 0
-        if self.observer is not None:
-            self.observer.reset(ids)
+        for est in (self.observer, self.weigher):
+            if est is not None:
+                est.reset(ids)
         for counter in (self.mpc.fail_count, self.mpc.fallback_shift_count, self.mpc.fallback_static_count,
                         self.mpc.retry_count):
             counter[ids] = 0
@@ -259,6 +274,8 @@ class MPCController(Controller):
         if cfg.robust.latency_s > 0:  # act on the state at the time the command takes effect
             state = predict_state(state, cfg.robust.latency_s)
         t = state.time
+        if self.weigher is not None:
+            self.weigher.update(t, state.foot_force, state.base_lin_vel_w[:, 2])
         kin = self.kin.compute(state.base_pos_w, state.base_quat_w, state.base_lin_vel_b, state.base_ang_vel_b,
                                state.joint_pos, state.joint_vel)
         finite = (np.isfinite(state.base_pos_w).all(1) & np.isfinite(state.base_quat_w).all(1)
@@ -307,7 +324,8 @@ class MPCController(Controller):
         tau, dq_des, kd, f_sent = self._joint_commands(t, kin, stance, prog, t_sw)
         if self.observer is not None:
             lever = kin.feet_w - kin.com_w[:, None]
-            self.observer.record(*srb_accelerations(self.mass, self.inertia_b, kin.R, lever, f_sent))
+            k = 1.0 if self.weigher is None else self.weigher.scale[:, None, None]
+            self.observer.record(*srb_accelerations(self.mass, self.inertia_b, kin.R, lever, f_sent / k))
         out_ok = np.isfinite(tau).all(1) & np.isfinite(dq_des).all(1)
         self.counters["controller_errors"][finite & ~out_ok] += 1
         return tau, dq_des, kd, live & out_ok
@@ -380,8 +398,14 @@ class MPCController(Controller):
         contacts[:, 0] = st
         rob = cfg.robust
         disturbance = None if self.observer is None else self.observer.estimate[envs]
-        torque = torque_rows(kin.jac_w[envs], rob.motor_strength) if rob.torque_bounds else None
+        k = np.ones(E) if self.weigher is None else self.weigher.scale[envs]  # forces planned for the model's mass
+        torque = None
+        if rob.torque_bounds:
+            A, b = torque_rows(kin.jac_w[envs], rob.motor_strength)
+            torque = (A, b / k[:, None, None])
         forces, _ = self.mpc.solve(x0, xref, r, yaw_ref, contacts, envs, disturbance=disturbance, torque=torque)
+        if self.weigher is not None:
+            forces = forces * k[:, None, None, None]
         self.forces[envs] = forces
         self.has_forces[envs] = True
         self.t_solve[envs] = state.time[envs]

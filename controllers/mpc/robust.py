@@ -12,6 +12,11 @@ Each is off by default (the shipped MPC) and can be switched on alone:
   forces sent; the MPC's dynamics carry the estimate as a constant acceleration
   (:func:`.srb.condense_blocks` ``disturbance``). A payload shows up as a downward acceleration and
   its CoM offset as an angular one; weak motors as forces that fall short;
+* **mass estimate** (``mass_estimate``): :class:`MassEstimator` weighs the robot with its foot
+  force sensors (the vertical momentum balance, low-passed over gait cycles); the MPC plans for the
+  model's mass and the forces sent are scaled by the estimated mass over it (exact for a load that
+  scales mass and inertia alike, as the evaluation's payload does on the trunk), their bounds
+  scaled down to match;
 * **torque-limit-aware force bounds** (``torque_bounds``): every stance foot-step's force ``f``
   satisfies ``|J_legᵀ f| ≤ s τ_max`` (:func:`torque_rows`, J the leg's current world-aligned
   Jacobian, ``s = motor_strength`` the motors' known strength); with ``s`` ≠ 1 the commands are
@@ -49,6 +54,10 @@ class RobustConfig:
     observer_time_constant: float = 0.25  #: its low-pass time constant [s]
     #: bounds on the estimate: linear [m/s²] and angular [rad/s²] (a push is an impulse, not a load)
     observer_max_acc: tuple = (3.0, 30.0)
+    #: online mass estimate from the feet's force sensors (:class:`MassEstimator`): the QP's forces
+    #: scaled by the estimated mass over the model's (a payload needs more force for every acceleration)
+    mass_estimate: bool = False
+    mass_time_constant: float = 0.5  #: its low-pass time constant [s]
     torque_bounds: bool = False  #: stance forces bounded by the motors' torque limits through J_legᵀ
     #: the motors' strength s the controller knows (the ``motor`` axis scales the delivered torque and
     #: PD gains): commands divided by s, and the torque bounds ``s τ_max``
@@ -145,6 +154,48 @@ class DisturbanceObserver:
         self.primed[envs] = True
         self.model_sum[envs] = 0.0
         self.count[envs] = 0
+
+
+class MassEstimator:
+    """The mass of B robots from their feet's normal forces: ``Σ F_z = m (g + a_z)`` low-passed.
+
+    :meth:`update` every control step with the measured foot forces and the trunk's vertical velocity
+    (its change gives ``a_z``; the legs' own vertical motion averages out over a gait cycle). ``scale
+    (B,)``: the estimate over ``nominal``, clipped to ``SCALE_RANGE``; 1 until the first update.
+    """
+
+    SCALE_RANGE = (0.7, 1.6)
+
+    def __init__(self, nominal: float, tau: float):
+        self.nominal = float(nominal)
+        self.tau = float(tau)
+        self.resize(1)
+
+    def resize(self, B: int) -> None:
+        self.force = np.full(B, self.nominal * GRAVITY)  # low-passed Σ F_z [N]
+        self.accel = np.full(B, GRAVITY)  # low-passed g + a_z [m/s²]
+        self.last_vz = np.zeros(B)
+        self.last_time = np.zeros(B)
+        self.primed = np.zeros(B, dtype=bool)
+
+    def reset(self, ids) -> None:
+        self.force[ids] = self.nominal * GRAVITY
+        self.accel[ids] = GRAVITY
+        self.primed[ids] = False
+
+    @property
+    def scale(self) -> np.ndarray:
+        return np.clip(self.force / (self.nominal * np.maximum(self.accel, 1.0)), *self.SCALE_RANGE)
+
+    def update(self, time: np.ndarray, foot_force: np.ndarray, vz: np.ndarray) -> None:
+        dt = time - self.last_time
+        ready = self.primed & (dt > 1e-9)
+        gain = np.where(ready, np.minimum(dt / self.tau, 1.0), 0.0)
+        a = GRAVITY + (vz - self.last_vz) / np.where(ready, dt, 1.0)
+        self.force += gain * (foot_force.sum(1) - self.force)
+        self.accel += gain * (a - self.accel)
+        self.last_vz, self.last_time = vz.copy(), time.copy()
+        self.primed[:] = True
 
 
 def torque_rows(jac_w: np.ndarray, strength: float) -> tuple[np.ndarray, np.ndarray]:
