@@ -8,7 +8,13 @@ from test_mpc import goal_commands, random_problems, standing_problem
 
 from smoothturn import go2
 from smoothturn.controllers.mpc import BatchedConvexMPC, MPCController, MPCControllerConfig, condense_batch
-from smoothturn.controllers.mpc.robust import DisturbanceObserver, RobustConfig, predict_state, torque_rows
+from smoothturn.controllers.mpc.robust import (
+    DisturbanceObserver,
+    MassEstimator,
+    RobustConfig,
+    predict_state,
+    torque_rows,
+)
 from smoothturn.controllers.mpc.srb import GRAVITY
 from smoothturn.sim import Randomization, SimConfig, Simulation
 
@@ -160,12 +166,26 @@ def test_observer_estimates_a_constant_acceleration():
     assert obs.estimate[0, 3] <= 3.0 + 1e-12
 
 
-def _stand(added: float, observer: bool):
+def test_mass_estimator_weighs_a_bouncing_robot():
+    """Foot forces of 1.3 × the model's weight while the trunk bobs (zero mean vertical acceleration): the
+    scale converges to 1.3; a heavier reading is clipped to the range."""
+    est = MassEstimator(15.0, 0.2)
+    est.resize(2)
+    for k in range(400):
+        t = k * 0.005
+        vz = 0.1 * np.sin(2 * np.pi * 4 * t)
+        az = 0.1 * 2 * np.pi * 4 * np.cos(2 * np.pi * 4 * t)
+        f = np.array([1.3, 3.0])[:, None] * 15.0 * (GRAVITY + az) / 4 * np.ones((2, 4))
+        est.update(np.full(2, t), f, np.full(2, vz))
+    np.testing.assert_allclose(est.scale, [1.3, MassEstimator.SCALE_RANGE[1]], rtol=0.02)
+
+
+def _stand(added: float, observer: bool, mass: bool = False):
     """A 1.5-s stand with ``added`` kg on the trunk: the controller and the mean height of the last 0.3 s."""
     sim = Simulation(1, SimConfig(dt=0.005, decimation=1, nthread=1),
                      replace(Randomization.evaluation(), added_mass=(added, added)), seed=0)
     st = sim.reset()
-    c = MPCController(MPCControllerConfig(robust=RobustConfig(observer=observer)))
+    c = MPCController(MPCControllerConfig(robust=RobustConfig(observer=observer, mass_estimate=mass)))
     cm = goal_commands((0.0, 0.0, 0.0))
     c.reset(None, cm, st)
     h = []
@@ -186,6 +206,17 @@ def test_observer_finds_an_added_mass_in_a_stand():
     _, h_off = _stand(added, False)
     shift = loaded.observer.estimate[0, 5] - unloaded.observer.estimate[0, 5]
     assert shift == pytest.approx(-added * GRAVITY / loaded.mass, rel=0.15)
+    assert abs(h_on - h0) < 0.5 * abs(h_off - h0)
+
+
+@pytest.mark.slow
+def test_mass_estimate_weighs_a_payload_in_a_stand():
+    """4 kg on the trunk, standing 1.5 s: the mass estimate is (m + 4 kg) / m within 3 %, and the base sags
+    less than half as much as without it."""
+    _, h0 = _stand(0.0, False)
+    c, h_on = _stand(4.0, False, mass=True)
+    _, h_off = _stand(4.0, False)
+    assert c.weigher.scale[0] == pytest.approx((c.mass + 4.0) / c.mass, rel=0.03)
     assert abs(h_on - h0) < 0.5 * abs(h_off - h0)
 
 
