@@ -7,7 +7,9 @@ Rows: the shipped MPC (``off``), each switch alone (``delay``: ``latency_s`` 0.0
 MPC solved every 10 ms; ``observer``; ``mass``: the mass estimate from the foot forces; ``torque``: torque-aware
 bounds and commands ÷ s with the motor strength s told: the cell's ``motor`` level, else 1; ``friction``: the
 cone's μ 0.22, 0.55 × the worst floor at 0.4 × friction, and the planner's limits with it), and combined
-(``all-but-friction``: all but the friction cone; ``all``: the five, only with ``--method all``). Columns: the
+(``all-but-friction``: all but the friction cone; ``all``: the five, only with ``--method all``; ``mass+bounds``:
+the mass estimate and the torque bounds at nominal strength, nothing told, only with ``--method mass+bounds``).
+Columns: the
 unperturbed evaluation and each stress level of issue #37 (latency 20 ms, motors 0.8 ×, payload 5 kg,
 push 1.5 m/s, friction 0.4 ×), on 90ccw and 150zigzag at (0.2 m, 30°)(0.5 m, 60°), seed 7: FR / SR [%] and
 the mean time [s]. Every cell runs in this process (``evaluate`` with ``MPCController`` instances);
@@ -59,6 +61,8 @@ METHODS = {
     "friction": lambda axis: _config(friction=True),
     "all-but-friction": lambda axis: _config(delay=True, observer=True, mass=True, torque=True, axis=axis),
     "all": lambda axis: _config(True, True, True, True, True, axis),
+    #: the switches that cost no unperturbed speed, as defaults would run: nothing told
+    "mass+bounds": lambda axis: _config(mass=True, torque=True),
 }
 #: the axes each switch alone is measured on (besides the unperturbed column) without ``--full``
 TARGETS = {"delay": ("latency=20",), "observer": ("payload=5", "motor=0.8", "push=1.5"), "mass": ("payload=5",),
