@@ -6,7 +6,9 @@ Each is off by default (the shipped MPC) and can be switched on alone:
   ``latency_s`` ahead (:func:`predict_state`): the clock advanced, so the gait schedule, the
   reference and the swing trajectories are those of the moment the command takes effect, and the
   joints moved on at their measured velocities; with ``reference_scale`` < 1 the reference is
-  slower (:func:`robust_planner`): at 20 ms the shipped limits leave no margin;
+  slower (:func:`robust_planner`): at 20 ms the shipped limits leave no margin. Solving the MPC more
+  often helps as much (``MPCControllerConfig.mpc_every`` 2, every 10 ms: on 150zigzag at 20 ms, 8
+  episodes, 4 fell at the shipped 25 ms and none at 10 ms, reference × 0.83 in both);
 * **disturbance observer** (``observer``): :class:`DisturbanceObserver` low-passes the gap between
   the measured trunk accelerations (linear and angular, world frame) and the SRB model's under the
   forces sent; the MPC's dynamics carry the estimate as a constant acceleration
