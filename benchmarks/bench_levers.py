@@ -12,7 +12,6 @@ per sample: compare the runs' track-probe curves (``progress.csv``, ``training_c
 from __future__ import annotations
 
 import argparse
-import copy
 import gc
 import sys
 import tempfile
@@ -20,7 +19,7 @@ from pathlib import Path
 
 import torch
 
-from smoothturn.rl.cli import read_config
+from smoothturn.rl.cli import merge_config, read_config
 from smoothturn.rl.env import EnvConfig, NavEnv
 from smoothturn.rl.train import PPOConfig, make_runner
 
@@ -52,22 +51,15 @@ LEVERS: dict[str, dict] = {
 }
 
 
-def _merge(base: dict, over: dict) -> dict:
-    out = copy.deepcopy(base)
-    for k, v in over.items():
-        out[k] = _merge(out.get(k, {}), v) if isinstance(v, dict) else v
-    return out
-
-
 def measure(cfg: dict, change: dict, threads: int, torch_threads: int, iterations: int) -> float:
     """samples/s of ``iterations`` PPO iterations of ``cfg`` with ``change`` applied."""
-    c = _merge({k: cfg.get(k, {}) for k in ("env", "ppo", "train")}, {k: v for k, v in change.items()
+    c = merge_config({k: cfg.get(k, {}) for k in ("env", "ppo", "train")}, {k: v for k, v in change.items()
                                                                     if k in ("env", "ppo", "train")})
     th = change.get("threads", {})
     tweaks = change.get("torch", {})
     torch.set_num_threads(torch_threads + th.get("torch", 0))
     torch.set_float32_matmul_precision(tweaks.get("matmul_precision", "highest"))
-    env_d = _merge(c["env"], {"sim": {"nthread": threads + th.get("physics", 0)}})
+    env_d = merge_config(c["env"], {"sim": {"nthread": threads + th.get("physics", 0)}})
     sim = env_d.get("sim", {})
     if "iterations" in sim:  # a MuJoCo option, not a SimConfig field: set on the models below
         sim = dict(sim)

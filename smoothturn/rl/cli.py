@@ -96,18 +96,18 @@ def read_config(path: str, _seen: tuple = ()) -> dict:
         if base_path in chain:
             raise UserError(f"--config {p}: base {base} includes itself "
                             f"({' -> '.join(str(c) for c in chain + (base_path,))})")
-        d = _merge(read_config(str(base_path), chain), d)
+        d = merge_config(read_config(str(base_path), chain), d)
     train_bad = sorted(set(d.get("train", {})) - {"num_envs", "iterations", "seed"})
     if train_bad:
         raise UserError(f"--config {p}: unknown [train] key(s) {train_bad}; expected num_envs, iterations, seed")
     return d
 
 
-def _merge(base: dict, over: dict) -> dict:
+def merge_config(base: dict, over: dict) -> dict:
     """``over`` laid over ``base``: tables merge key by key, any other value replaces the base's."""
     out = dict(base)
     for k, v in over.items():
-        out[k] = _merge(out[k], v) if isinstance(v, dict) and isinstance(out.get(k), dict) else v
+        out[k] = merge_config(out[k], v) if isinstance(v, dict) and isinstance(out.get(k), dict) else v
     return out
 
 
