@@ -12,6 +12,7 @@ from smoothturn.errors import UserError
 SUBCOMMAND_MODULES = (
     "smoothturn.tracks",
     "smoothturn.eval.cli",
+    "smoothturn.eval.paper",
     "smoothturn.rl.cli",
 )
 

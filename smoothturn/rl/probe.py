@@ -14,12 +14,13 @@ import time
 from dataclasses import dataclass
 from pathlib import Path
 
+from smoothturn.paper import headline_times
 from smoothturn.tracks import PAPER_TRACKS
 
 #: The paper's headline threshold setting (ε_xy, ε_θ)(ε⁺_xy, ε⁺_θ) [m, deg].
 PROBE_THRESHOLDS = "0.2,30,0.5,60"
 #: The paper's SmoothTurn at that setting, per track of PAPER_TRACKS (its Table 1) [s].
-PAPER_TIMES_S = (4.04, 4.31, 4.63, 4.70)
+PAPER_TIMES_S = headline_times()
 #: ``progress.csv`` columns of one probe, per paper track: mean time [s] of successful episodes, fall and
 #: success rates [0, 1]; empty on iterations without a probe.
 PROBE_FIELDS = [f"{k}_{t}" for t in PAPER_TRACKS for k in ("time", "fr", "sr")] + ["probe_s"]
