@@ -63,11 +63,21 @@ def _cmd_eval(args) -> int:
 
 def _cmd_stress(args) -> int:
     from .perturb import parse_levels
-    from .stress import stress
+    from .stress import robustness, stress
 
     def run():
-        levels = parse_levels(args.axis, args.levels)
         t0 = time.perf_counter()
+        if args.axis == "all":
+            if args.levels:
+                raise ValueError("--axis all takes no --levels (it runs the preset)")
+            doc, res = robustness(args.out, plots=not args.no_plots, **_eval_kwargs(args))
+            print((Path(args.out) / "robustness.md").read_text(encoding="utf-8"))
+            print(f"wrote {args.out}/robustness.json, robustness.md and what eval writes ({len(res.cells)} cells, "
+                  f"{time.perf_counter() - t0:.1f} s)")
+            return 0
+        if not args.levels:
+            raise ValueError(f"--axis {args.axis} needs --levels")
+        levels = parse_levels(args.axis, args.levels)
         doc, res = stress(args.axis, levels, args.out, plots=not args.no_plots, **_eval_kwargs(args))
         print((Path(args.out) / "stress.md").read_text(encoding="utf-8"))
         print(f"wrote {args.out}/stress.json, stress.md, plots/stress_{args.axis}_*.png, results.json, table.md "
@@ -161,9 +171,13 @@ def add_cli(subparsers) -> None:
     p.set_defaults(func=_cmd_eval)
 
     st = subparsers.add_parser("stress", **COMMAND_TEXT["stress"])
-    st.add_argument("--axis", required=True, choices=("push", "friction", "payload", "motor", "latency", "noise"))
-    st.add_argument("--levels", required=True, metavar="L1,L2,...",
-                    help="levels: push m/s, friction scale, payload kg, motor scale, latency ms, noise scale")
+    st.add_argument("--axis", required=True,
+                    choices=("push", "friction", "payload", "motor", "latency", "noise", "all"),
+                    help="the axis to sweep over --levels; 'all': the robustness preset, unperturbed and latency "
+                         "20 ms, motors 0.8x, payload 5 kg, push 1.5 m/s, friction 0.4x (robustness.md)")
+    st.add_argument("--levels", default=None, metavar="L1,L2,...",
+                    help="levels (needed unless --axis all): push m/s, friction scale, payload kg, motor scale, "
+                         "latency ms, noise scale")
     _add_eval_options(st, "stress_out")
     st.set_defaults(func=_cmd_stress)
 

@@ -115,3 +115,59 @@ def write_stress_plots(doc, out: Path) -> list[Path]:
         fig.suptitle(f"{t}: success and fall rate against {doc['axis']}")
         written.append(save_figure(fig, plot_dir / f"stress_{doc['axis']}_{file_slug(t)}.png"))
     return written
+
+
+# --------------------------------------------------------------------------- the robustness preset
+
+#: ``smoothturn stress --axis all``: one level per axis, what a real Go2 meets (docs/results.md).
+ROBUSTNESS_PRESET: tuple[tuple[str, float], ...] = (
+    ("latency", 20.0), ("motor", 0.8), ("payload", 5.0), ("push", 1.5), ("friction", 0.4))
+
+
+def robustness(out_dir, levels: tuple[tuple[str, float], ...] = ROBUSTNESS_PRESET, plots: bool = True,
+               **eval_kwargs):
+    """Every controller on every track, unperturbed and under each ``(axis, level)``, in one
+    :func:`evaluate` (resumable); writes ``robustness.json`` (``{"levels", "config", "runs": [eval row +
+    "axis", "level"]}``) and ``robustness.md`` (one table: FR / SR / time per controller × track, a row
+    per perturbation). Returns ``(doc, Results)``."""
+    perts = [Perturbation(levels[0][0], AXES[levels[0][0]][0])] + [Perturbation(a, lv) for a, lv in levels]
+    out = Path(out_dir)
+    res = evaluate(perturb=perts, out_dir=out, plots=plots, **eval_kwargs)
+    runs = []
+    for cell in res.cells:
+        p = cell.perturbation
+        neutral = p is None or p.level == AXES[p.axis][0]
+        runs.append({**cell.row, "axis": "none" if neutral else p.axis, "level": None if neutral else p.level})
+    doc = {"levels": [list(x) for x in levels], "config": res.config, "runs": runs}
+    write_text_atomic(out / "robustness.json", json.dumps(doc, indent=1, allow_nan=False))
+    write_text_atomic(out / "robustness.md", robustness_markdown(doc))
+    return doc, res
+
+
+def robustness_markdown(doc) -> str:
+    cfg = doc["config"]
+    tracks = [t["name"] for t in cfg["tracks"]]
+    by = {(r["controller"], r["track"], r["axis"], r["level"], threshold_key(r["thresholds"])): r for r in doc["runs"]}
+    rows = [("none", None)] + [(a, float(lv)) for a, lv in doc["levels"]]
+    lines = ["# Robustness: FR % / SR % / mean time (s) of the successful episodes", "",
+             f"Seed {cfg['seed']}, episodes per cell: {cfg['episodes']}; one row per perturbation "
+             "(docs/eval.md for each axis).", ""]
+    for thd in cfg["thresholds"]:
+        tk = threshold_key(thd)
+        lines += [f"## {Thresholds.from_json(thd).label()}", "",
+                  "| Controller | perturbation | " + " | ".join(tracks) + " |",
+                  "|:--|:--|" + "--:|" * len(tracks)]
+        for c in cfg["controllers"]:
+            for axis, lv in rows:
+                name = "none" if lv is None else f"{axis} {lv:g} {AXES[axis][1]}"
+                cells = []
+                for t in tracks:
+                    r = by.get((c, t, axis, lv, tk))
+                    if r is None:
+                        cells.append("…")
+                        continue
+                    tm = "—" if r.get("time_mean") is None else f"{r['time_mean']:.2f}"
+                    cells.append(f"{100 * r['fall_rate']:.1f} / {100 * r['success_rate']:.1f} / {tm}")
+                lines.append(f"| `{c}` | {name} | " + " | ".join(cells) + " |")
+        lines.append("")
+    return "\n".join(lines)

@@ -334,6 +334,27 @@ def test_stress_writes_json_table_plot_and_resumes(tmp_path, monkeypatch, capsys
     assert json.loads((tmp_path / "stress.json").read_text())["runs"] == doc["runs"]
 
 
+def test_stress_all_is_the_preset_and_each_row_is_its_own_evaluation(tmp_path, monkeypatch):
+    monkeypatch.setattr(cli, "SUBCOMMAND_MODULES", ("smoothturn.eval.cli",))
+    common = dict(tracks=["90ccw"], thresholds=["0.2,30,0.5,60"], episodes=2, time_limit=1.5, jobs=1, progress=False,
+                  plots=False)
+    args = ["stress", "--axis", "all", "--controller", "smoothturn", "--track", "90ccw", "--threshold", "0.2,30,0.5,60",
+            "--episodes", "2", "--time-limit", "1.5", "--jobs", "1", "--no-progress", "--no-plots",
+            "--out", str(tmp_path)]
+    assert cli.main(args) == 0
+    doc = json.loads((tmp_path / "robustness.json").read_text())
+    assert [(r["axis"], r["level"]) for r in doc["runs"]] == [("none", None), ("latency", 20.0), ("motor", 0.8),
+                                                              ("payload", 5.0), ("push", 1.5), ("friction", 0.4)]
+    plain = evaluate(controllers=["smoothturn"], **common).runs[0]
+    payload = evaluate(controllers=["smoothturn"], perturb="payload=5", **common).runs[0]
+    keys = ("success_rate", "fall_rate", "time_mean", "goals_reached_mean")
+    assert {k: doc["runs"][0][k] for k in keys} == {k: plain[k] for k in keys}
+    assert {k: doc["runs"][3][k] for k in keys} == {k: payload[k] for k in keys}
+    md = (tmp_path / "robustness.md").read_text()
+    assert "| `smoothturn` | payload 5 kg |" in md and "| `smoothturn` | none |" in md
+    assert cli.main(args[:3] + ["--levels", "1"] + args[3:]) == 2  # the preset takes no levels
+
+
 # --------------------------------------------------------------------------- Ray backend
 
 
