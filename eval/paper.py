@@ -9,6 +9,7 @@ Each table is one or more :func:`~smoothturn.eval.evaluate` calls (one per thres
 from __future__ import annotations
 
 import json
+import sys
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -62,46 +63,51 @@ def columns(table: str, root: Path) -> list[Column]:
     raise UserError(f"unknown table {table!r}; expected one of {', '.join(TABLES)}")
 
 
-def check_policies(cols: list[Column], root: Path) -> None:
-    """A UserError naming every missing paper policy folder and the command that trains it."""
-    missing = sorted({c.key.split("/", 1)[1] for c in cols if c.key.startswith("paper/")
-                      and not (root / c.key.split("/", 1)[1] / "policy.json").is_file()})
-    if missing:
-        cmds = "; ".join(f"smoothturn train --config configs/paper/{m}.toml --threads 2 --torch-threads 2 "
-                         f"--max-minutes 59 --out {root / m}" for m in missing)
-        raise UserError(f"no paper-protocol policy {', '.join(missing)} under {root} (policy.json missing); "
-                        f"train it first: {cmds}")
+def missing_policies(cols: list[Column], root: Path) -> list[str]:
+    """The paper-protocol variants of ``cols`` whose folder under ``root`` has no policy.json."""
+    return sorted({c.key.split("/", 1)[1] for c in cols if c.key.startswith("paper/")
+                   and not (root / c.key.split("/", 1)[1] / "policy.json").is_file()})
+
+
+def train_command(variant: str, root: Path) -> str:
+    """The command that trains ``variant`` into its folder under ``root``."""
+    return (f"smoothturn train --config configs/paper/{variant}.toml --threads 2 --torch-threads 2 --max-minutes 59 "
+            f"--out {root / variant}")
 
 
 def run_table(table: str, episodes: int = DEFAULT_EPISODES, seed: int = 0, out: str | Path | None = None,
               root: str | Path | None = None, jobs: int | None = None, progress: bool = True) -> dict:
     """Evaluate ``table``'s policies and return (and, with ``out``, write) the table as a dict:
     ``{"table", "episodes", "seed", "rows": [{"key", "spec", "thresholds", "track", "ours", "paper"}]}``
-    where ``ours`` and ``paper`` are ``{"fr", "sr", "time_mean", "time_std"}`` (FR and SR in %)."""
+    where ``ours`` and ``paper`` are ``{"fr", "sr", "time_mean", "time_std"}`` (FR and SR in %). A policy
+    whose folder is missing is not evaluated: its rows have ``ours = None`` and ``result["missing"]``
+    maps it to the command that trains it."""
     from .runner import evaluate
 
     root = Path(root) if root is not None else default_root()
     cols = columns(table, root)
-    check_policies(cols, root)
+    missing = missing_policies(cols, root)
     out = Path(out) if out is not None else None
     rows: list[dict] = []
     for th in _unique(c.thresholds for c in cols):
         group = [c for c in cols if c.thresholds == th]
-        specs = _unique(c.spec for c in group)
+        specs = _unique(c.spec for c in group if c.key.removeprefix("paper/") not in missing)
         res = evaluate(controllers=specs, tracks=list(PAPER_TRACKS), thresholds=[th], episodes=episodes, seed=seed,
                        out_dir=None if out is None else out / "eval" / thresholds_slug(th), jobs=jobs,
-                       progress=progress, plots=False)
-        by = {(r["controller"], r["track"]): r for r in res.runs}
+                       progress=progress, plots=False) if specs else None
+        by = {(r["controller"], r["track"]): r for r in res.runs} if res is not None else {}
         for c in group:
             for i, track in enumerate(PAPER_TRACKS):
-                r = by[(c.spec, track)]
-                rows.append({"key": c.key, "spec": c.spec, "thresholds": th.to_json(), "track": track,
-                             "ours": {"fr": 100 * r["fall_rate"], "sr": 100 * r["success_rate"],
-                                      "time_mean": r["time_mean"], "time_std": r["time_std"]},
+                r = by.get((c.spec, track))
+                ours = None if r is None else {"fr": 100 * r["fall_rate"], "sr": 100 * r["success_rate"],
+                                               "time_mean": r["time_mean"], "time_std": r["time_std"]}
+                rows.append({"key": c.key, "spec": c.spec, "thresholds": th.to_json(), "track": track, "ours": ours,
                              "paper": None if c.paper is None else dict(zip(("fr", "sr", "time_mean", "time_std"),
                                                                             c.paper[i], strict=True))})
-    result = {"table": table, "episodes": episodes, "seed": seed, "rows": rows}
+    result = {"table": table, "episodes": episodes, "seed": seed, "rows": rows,
+              "missing": {m: train_command(m, root) for m in missing}}
     if out is not None:
+        out.mkdir(parents=True, exist_ok=True)
         write_text_atomic(out / "paper.json", json.dumps(result, indent=1, allow_nan=False))
         write_text_atomic(out / "table.md", table_markdown(result))
     return result
@@ -139,7 +145,8 @@ def _num(cell: dict | None, metric: str) -> str:
 
 
 def _pair(row: dict, metric: str) -> str:
-    return f"{_num(row['ours'], metric)} / {_num(row['paper'], metric)}"
+    ours = "not trained" if row["ours"] is None else _num(row["ours"], metric)
+    return f"{ours} / {_num(row['paper'], metric)}"
 
 
 def _label(th: dict) -> str:
@@ -172,6 +179,9 @@ def table_markdown(result: dict) -> str:
             lines.append("| " + " | ".join([tr] + [_pair(cells[k], m) for k in keys for m in METRICS[t]]) + " |")
     if t == "curriculum":
         lines += ["", f"The paper reports no numbers here, only the claim: {paper.CURRICULUM_CLAIM}."]
+    if result.get("missing"):
+        lines += ["", "Not trained yet (no policy folder); train with:", ""]
+        lines += [f"    {cmd}" for cmd in result["missing"].values()]
     return "\n".join(lines) + "\n"
 
 
@@ -205,5 +215,7 @@ def _cmd_paper(args) -> int:
     except ValueError as exc:
         raise UserError(str(exc)) from None
     print(table_markdown(result))
+    for variant in result["missing"]:
+        print(f"smoothturn: warning: paper/{variant} is not trained; its cells are empty", file=sys.stderr)
     print(f"wrote {out}/table.md and {out}/paper.json ({len(result['rows'])} cells)")
     return 0

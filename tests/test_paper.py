@@ -81,9 +81,16 @@ def test_paper_numbers_are_transcribed_consistently():
     assert set(paper.VARIANTS) >= set(paper.TABLE2) | set(paper.TABLE3)
 
 
-def test_missing_policies_name_the_training_command(tmp_path):
-    with pytest.raises(UserError, match=r"configs/paper/n1\.toml.*configs/paper/n3\.toml"):
-        paper_eval.run_table("3", episodes=1, root=tmp_path)
+def test_missing_policies_leave_empty_cells_and_their_training_command(tmp_path):
+    result = paper_eval.run_table("3", episodes=1, root=tmp_path, out=tmp_path / "out", progress=False)
+    assert sorted(result["missing"]) == ["base", "n1", "n3"]
+    assert "configs/paper/n1.toml" in result["missing"]["n1"] and str(tmp_path / "n1") in result["missing"]["n1"]
+    assert len(result["rows"]) == 12 and all(r["ours"] is None for r in result["rows"])
+    md = (tmp_path / "out" / "table.md").read_text()
+    assert "| 90ccw | not trained / 0.0 | not trained / 6.73 ± 0.21 |" in md
+    assert "smoothturn train --config configs/paper/n3.toml" in md
+    with pytest.raises(UserError, match="unknown table"):
+        paper_eval.columns("4", tmp_path)
 
 
 def test_table_markdown_puts_the_paper_beside_ours():
