@@ -23,7 +23,6 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
-from smoothturn import go2
 from smoothturn.geometry import quat_rotate_inverse
 from smoothturn.sim import MotorCommand, Randomization, RobotState
 
@@ -184,8 +183,7 @@ class EpisodePerturbation:
             self._pushes = [push_schedule(seed, e, time_limit) for e in self.episodes]
             self._next = np.zeros(self.B, dtype=int)
         if p.axis == "motor":
-            for m in sim.models:
-                m.jnt_actfrcrange[1:] = np.column_stack([-go2.TORQUE_LIMIT, go2.TORQUE_LIMIT]) * p.level
+            sim.set_motor_strength(np.arange(sim.num_envs), p.level)
         if p.axis == "noise":
             self._rngs = [np.random.default_rng(np.random.SeedSequence([int(seed), e, _TAGS["noise"]]))
                           for e in self.episodes]

@@ -231,6 +231,9 @@ class Simulation:
         self.friction = np.ones(num_envs)
         self.added_mass = np.zeros(num_envs)
         self.diverged = np.zeros(num_envs, dtype=bool)
+        #: envs reset since the last step (their rollout outputs are of the episode before)
+        self._fresh = np.ones(num_envs, dtype=bool)
+        self._last_ctrl = np.zeros((num_envs, base.nu))
         self._fall_site_z = slice(4, base.nsensordata)
         for i in range(num_envs):
             self._set_gains(i)
@@ -274,6 +277,7 @@ class Simulation:
             self._set_env_params(int(i), fric, mass)
             self.state[i] = self._make_state(qpos, qvel)
             self.diverged[i] = False
+            self._fresh[i] = True
         self._refresh_sensors(ids)
         return self.get_state()
 
@@ -310,12 +314,15 @@ class Simulation:
             self.sensordata[i] = d.sensordata
 
     # ------------------------------------------------------------------- step
-    def step(self, cmd: MotorCommand) -> RobotState:
+    def step(self, cmd: MotorCommand, hold_steps: np.ndarray | None = None) -> RobotState:
         """Apply ``cmd`` for ``decimation`` physics steps to every env; return the new state.
 
         Diverged envs are not stepped (their state stays frozen) until they are reset. A command
         with non-finite entries raises ``ValueError`` naming the envs: callers decide what a bad
-        command means (the evaluation fails that episode).
+        command means (the evaluation fails that episode). ``hold_steps`` ``(B,)`` in
+        ``[0, decimation]``: env ``b``'s previous command stays on its motors for the first
+        ``hold_steps[b]`` physics steps (actuation latency; an env reset since its last step has
+        no previous command and takes ``cmd`` at once).
         """
         B = self.num_envs
         q, dq, kp, kd, tau = cmd.as_arrays(B)
@@ -330,6 +337,14 @@ class Simulation:
                 self._set_gains(int(i))
         ctrl = kp * (q - self.joint_offset) + kd * dq + tau
         self._ctrl[:] = ctrl[:, None, :]
+        if hold_steps is not None:
+            hold = np.where(self._fresh, 0, np.asarray(hold_steps, dtype=int))
+            if hold.shape != (B,) or hold.min() < 0 or hold.max() > self.config.decimation:
+                raise ValueError(f"hold_steps must be (B,) ints in [0, {self.config.decimation}]")
+            held = np.arange(self.config.decimation)[None, :] < hold[:, None]
+            self._ctrl[held] = np.broadcast_to(self._last_ctrl[:, None, :], self._ctrl.shape)[held]
+        self._last_ctrl = ctrl
+        self._fresh[:] = False
         t_expected = self.state[:, 0] + self.config.decimation * self.config.dt
         self._rollout()
         new_state = self._out_state[:, -1]
@@ -354,7 +369,28 @@ class Simulation:
     # ---------------------------------------------------------------- readout
     def get_state(self) -> RobotState:
         """Current :class:`RobotState` of all envs (computed from the physics state, vectorized)."""
-        s = self.state
+        return self._state_from(self.state, self.sensordata)
+
+    def delayed_state(self, steps: np.ndarray) -> RobotState:
+        """The state of ``steps[b]`` ``(B,)`` physics steps ago, ``0 <= steps < decimation`` (sensing
+        latency within the last :meth:`step`). Envs reset or diverged since then read their current state."""
+        steps = np.asarray(steps, dtype=int)
+        g = self.config.decimation
+        if steps.shape != (self.num_envs,) or steps.min() < 0 or steps.max() >= g:
+            raise ValueError(f"steps must be (B,) ints in [0, {g - 1}]")
+        steps = np.where(self._fresh | self.diverged, 0, steps)
+        rows = np.arange(self.num_envs)
+        state = np.where((steps == 0)[:, None], self.state, self._out_state[rows, g - 1 - steps])
+        sens = np.where((steps == 0)[:, None], self.sensordata, self._out_sens[rows, g - 1 - steps])
+        return self._state_from(state, sens)
+
+    def set_motor_strength(self, env_ids, strength) -> None:
+        """Joint torque limits of ``env_ids`` × ``strength`` (the PD gains and feedforward are the caller's)."""
+        for i, st in zip(np.atleast_1d(env_ids), np.broadcast_to(strength, np.shape(np.atleast_1d(env_ids))),
+                         strict=True):
+            self.models[int(i)].jnt_actfrcrange[1:] = np.column_stack([-go2.TORQUE_LIMIT, go2.TORQUE_LIMIT]) * st
+
+    def _state_from(self, s: np.ndarray, sensordata: np.ndarray) -> RobotState:
         nq = self.model.nq
         qpos = s[:, 1:1 + nq]
         qvel = s[:, 1 + nq:1 + nq + self.model.nv]
@@ -364,8 +400,8 @@ class Simulation:
         lin_w = qvel[:, 0:3]
         ang_b = qvel[:, 3:6]
         grav_b = quat_rotate_inverse(quat, np.broadcast_to([0.0, 0.0, -1.0], lin_w.shape))
-        force = self.sensordata[:, :4]
-        site_z = self.sensordata[:, self._fall_site_z].reshape(self.num_envs, -1, 3)[:, :, 2]
+        force = sensordata[:, :4]
+        site_z = sensordata[:, self._fall_site_z].reshape(self.num_envs, -1, 3)[:, :, 2]
         tilt_exceeded = grav_b[:, 2] > -np.cos(self.config.tilt_limit)
         fallen = tilt_exceeded | (site_z < self.config.ground_clearance).any(1)
         return RobotState(

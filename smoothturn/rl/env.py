@@ -21,6 +21,7 @@ from smoothturn import go2
 from smoothturn import obs as obs_mod
 from smoothturn import task as task_mod
 from smoothturn.geometry import wrap_to_pi
+from smoothturn.rl.perturb import Perturber, TrainingPerturbation
 from smoothturn.rl.rewards import BASELINE_REWARDS, SMOOTHTURN_REWARDS, RewardContext, RewardTerm, seq
 from smoothturn.sim import Randomization, RobotState, SimConfig, Simulation
 from smoothturn.task import TRAIN_THRESHOLDS, Thresholds
@@ -47,6 +48,8 @@ class EnvConfig:
     curriculum_every: int = 24  #: control steps between curriculum updates
     sim: SimConfig = SimConfig(nthread=0)
     randomization: Randomization = field(default_factory=Randomization.training)
+    #: latency, weak motors and pushes drawn per episode (:mod:`smoothturn.rl.perturb`; off by default)
+    perturb: TrainingPerturbation = TrainingPerturbation()
     obs_noise: bool = True  #: ABS/legged_gym uniform noise on the actor observation (smoothturn.obs)
     #: The remaining-time input in the actor's observation (the paper's). False: only the critic
     #: sees it (as a privileged input), so the policy's actions cannot depend on the time limit.
@@ -79,7 +82,7 @@ class EnvConfig:
     def to_dict(self) -> dict:
         """JSON-ready: thresholds as :meth:`Thresholds.to_json`, reward functions as "module:name"."""
         d = {f.name: getattr(self, f.name) for f in fields(self)}
-        for k in ("sampler", "curriculum", "sim", "randomization"):
+        for k in ("sampler", "curriculum", "sim", "randomization", "perturb"):
             d[k] = asdict(d[k])
         d["thresholds"] = self.thresholds.to_json()
         d["threshold_mix"] = [t.to_json() for t in self.threshold_mix]
@@ -108,7 +111,7 @@ class EnvConfig:
                 out[k] = tuple(Thresholds.from_any(t) for t in v)
             elif k == "rewards":
                 out[k] = _merge_rewards(cur, v)
-            elif k in ("sampler", "curriculum", "sim", "randomization"):
+            elif k in ("sampler", "curriculum", "sim", "randomization", "perturb"):
                 out[k] = _replace_nested(cur, v, k)
             else:
                 out[k] = v
@@ -159,6 +162,7 @@ class NavEnv:
         self.max_episode_length = int(round(cfg.episode_length_s / self.dt))
         self.rng = np.random.default_rng(cfg.seed)
         self.sim = Simulation(cfg.num_envs, cfg.sim, cfg.randomization, seed=cfg.seed)
+        self.perturber = Perturber(cfg.perturb, self.sim, cfg.seed, self.dt) if cfg.perturb.active else None
         self._threshold_choices = (cfg.thresholds,) + tuple(cfg.threshold_mix)
         self._threshold_table = np.array([astuple(t) for t in self._threshold_choices])  # (choices, fields)
         self._threshold_idx = np.zeros(cfg.num_envs, dtype=np.int64)
@@ -190,7 +194,7 @@ class NavEnv:
         self.state = self._reset_envs(np.arange(B))
         # Spread resets over the episode so that the batch does not reset in lockstep.
         self.episode_length_buf[:] = torch.from_numpy(self.rng.integers(0, self.max_episode_length, B))
-        self._obs = self._compute_obs(self.state)
+        self._obs = self._compute_obs(self._observed())
 
     # ----------------------------------------------------------------- VecEnv API
     def get_observations(self) -> TensorDict:
@@ -203,7 +207,7 @@ class NavEnv:
         self.actions = a
         cmd = obs_mod.action_command(a)
         t_phys = time.perf_counter()
-        st = self.sim.step(cmd)
+        st = self.sim.step(cmd) if self.perturber is None else self.perturber.step(cmd)
         self.last_physics_time = time.perf_counter() - t_phys
         self._physics_time += self.last_physics_time
         self.state = st
@@ -230,8 +234,9 @@ class NavEnv:
         if self.step_count % cfg.curriculum_every == 0:
             self.curriculum.update()
         self.last_dq = self.state.joint_vel.copy()
-        self.last_contact = self.state.foot_contact.copy()
-        self._obs = self._compute_obs(self.state)
+        seen = self._observed()
+        self.last_contact = seen.foot_contact.copy()
+        self._obs = self._compute_obs(seen)
         extras["log"]["/curriculum_c"] = self.curriculum.c
         return self._obs, torch.from_numpy(rew.astype(np.float32)), torch.from_numpy(done), extras
 
@@ -254,13 +259,19 @@ class NavEnv:
         the observations."""
         ids = np.atleast_1d(np.asarray(ids, dtype=np.int64))
         self.state = self._reset_envs(ids, goals_w, start_poses_w, seeds)
-        self._obs = self._compute_obs(self.state)
+        self._obs = self._compute_obs(self._observed())
         return self._obs
 
     # ----------------------------------------------------------------- internals
+    def _observed(self) -> RobotState:
+        """The state the actor reads: the true one, or the delayed one under training latency."""
+        return self.state if self.perturber is None else self.perturber.observed()
+
     def _reset_envs(self, ids: np.ndarray, goals_w=None, start_poses_w=None, seeds=None) -> RobotState:
         starts = np.zeros((ids.size, 3)) if start_poses_w is None else start_poses_w
         st = self.sim.reset(ids, starts, seeds=seeds)
+        if self.perturber is not None:
+            self.perturber.reset(ids)
         if goals_w is None:
             goals_w = self.sampler.sample(self.rng, st.pose_w[ids], self.cfg.num_goals, self.curriculum.c)
         self.tracker.reset(ids, goals_w)
