@@ -70,9 +70,15 @@ def missing_policies(cols: list[Column], root: Path) -> list[str]:
 
 
 def train_command(variant: str, root: Path) -> str:
-    """The command that trains ``variant`` into its folder under ``root``."""
+    """The command that trains ``variant`` into its folder under ``root`` (relative to the working
+    directory when it lies below it)."""
+    out = root / variant
+    try:
+        out = out.resolve().relative_to(Path.cwd().resolve())
+    except ValueError:
+        pass
     return (f"smoothturn train --config configs/paper/{variant}.toml --threads 2 --torch-threads 2 --max-minutes 59 "
-            f"--out {root / variant}")
+            f"--out {out}")
 
 
 def run_table(table: str, episodes: int = DEFAULT_EPISODES, seed: int = 0, out: str | Path | None = None,

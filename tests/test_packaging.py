@@ -31,7 +31,8 @@ def build_wheel(tmp_path: Path) -> Path:
 def test_wheel_contains_and_finds_the_shipped_policies(tmp_path):
     wheel = build_wheel(tmp_path)
     names = set(zipfile.ZipFile(wheel).namelist())
-    shipped = sorted(d.name for d in (ROOT / "assets" / "policies").iterdir() if d.is_dir())
+    policies = ROOT / "assets" / "policies"
+    shipped = sorted(p.parent.relative_to(policies).as_posix() for p in policies.rglob("policy.json"))
     assert {"smoothturn", "baseline"} <= set(shipped)
     for policy in shipped:  # a new policy folder needs its package-data entry in pyproject.toml
         for f in RUNTIME_FILES:
