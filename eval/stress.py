@@ -136,8 +136,8 @@ def robustness(out_dir, levels: tuple[tuple[str, float], ...] = ROBUSTNESS_PRESE
     runs = []
     for cell in res.cells:
         p = cell.perturbation
-        neutral = p is None or p.level == AXES[p.axis][0]
-        runs.append({**cell.row, "axis": "none" if neutral else p.axis, "level": None if neutral else p.level})
+        axis, level = ("none", None) if p is None or p.level == AXES[p.axis][0] else (p.axis, p.level)
+        runs.append({**cell.row, "axis": axis, "level": level})
     doc = {"levels": [list(x) for x in levels], "config": res.config, "runs": runs}
     write_text_atomic(out / "robustness.json", json.dumps(doc, indent=1, allow_nan=False))
     write_text_atomic(out / "robustness.md", robustness_markdown(doc))
