@@ -89,7 +89,7 @@ def table_markdown(results) -> str:
     ctrls = _entries(cfg)
     by = _rows_by_cell(results.runs)
     lines = ["# Fall rate (FR), success rate (SR) and completion time of successful episodes", "",
-             f"{_episodes_text(cfg['episodes'])} episodes per cell, seed {cfg['seed']}, "
+             f"{episodes_text(cfg['episodes'])} episodes per cell, seed {cfg['seed']}, "
              f"time limit {_limit_text(cfg['time_limit'])}, "
              f"sim dt {cfg['sim']['dt']:g} s. Time is mean ± std over successful episodes (— when none). "
              "Best per threshold setting and track in bold (when two or more controllers ran).", ""]
@@ -279,7 +279,7 @@ def _draw_goals(ax, start, goals) -> None:
         ax.autoscale()
 
 
-def _episodes_text(episodes) -> str:
+def episodes_text(episodes) -> str:
     """``512`` or, per controller, ``smoothturn 512, mpc 32``."""
     if isinstance(episodes, dict):
         values = set(episodes.values())

@@ -19,7 +19,7 @@ from smoothturn.task import Thresholds
 
 from .cells import threshold_key
 from .perturb import AXES, Perturbation
-from .report import file_slug, save_figure
+from .report import episodes_text, file_slug, save_figure
 from .runner import evaluate
 
 
@@ -149,11 +149,8 @@ def robustness_markdown(doc) -> str:
     tracks = [t["name"] for t in cfg["tracks"]]
     by = {(r["controller"], r["track"], r["axis"], r["level"], threshold_key(r["thresholds"])): r for r in doc["runs"]}
     rows = [("none", None)] + [(a, float(lv)) for a, lv in doc["levels"]]
-    eps = cfg["episodes"]
-    if isinstance(eps, dict):
-        eps = next(iter(eps.values())) if len(set(eps.values())) == 1 else ", ".join(f"{k} {v}" for k, v in eps.items())
     lines = ["# Robustness: FR % / SR % / mean time (s) of the successful episodes", "",
-             f"Seed {cfg['seed']}, episodes per cell: {eps}; one row per perturbation "
+             f"Seed {cfg['seed']}, episodes per cell: {episodes_text(cfg['episodes'])}; one row per perturbation "
              "(docs/eval.md for each axis).", ""]
     for thd in cfg["thresholds"]:
         tk = threshold_key(thd)

@@ -386,9 +386,10 @@ class Simulation:
 
     def set_motor_strength(self, env_ids, strength) -> None:
         """Joint torque limits of ``env_ids`` × ``strength`` (the PD gains and feedforward are the caller's)."""
-        for i, st in zip(np.atleast_1d(env_ids), np.broadcast_to(strength, np.shape(np.atleast_1d(env_ids))),
-                         strict=True):
-            self.models[int(i)].jnt_actfrcrange[1:] = np.column_stack([-go2.TORQUE_LIMIT, go2.TORQUE_LIMIT]) * st
+        ids = np.atleast_1d(env_ids)
+        limits = np.column_stack([-go2.TORQUE_LIMIT, go2.TORQUE_LIMIT])
+        for i, s in zip(ids, np.broadcast_to(strength, ids.shape), strict=True):
+            self.models[int(i)].jnt_actfrcrange[1:] = limits * s
 
     def _state_from(self, s: np.ndarray, sensordata: np.ndarray) -> RobotState:
         nq = self.model.nq
