@@ -119,12 +119,8 @@ def run_table(table: str, episodes: int = DEFAULT_EPISODES, seed: int = 0, out: 
     return result
 
 
-def _unique(items):
-    out = []
-    for x in items:
-        if x not in out:
-            out.append(x)
-    return out
+def _unique(items) -> list:
+    return list(dict.fromkeys(items))
 
 
 # --------------------------------------------------------------------------- table.md
