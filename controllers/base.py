@@ -34,6 +34,7 @@ from dataclasses import dataclass, fields
 import numpy as np
 
 from smoothturn.sim import MotorCommand, RobotState
+from smoothturn.task import Thresholds
 
 ENTRY_POINT_GROUP = "smoothturn.controllers"
 
@@ -46,7 +47,9 @@ class Commands:
     the last goal repeated (n = the controller's ``n_lookahead``); ``goals_w (B, G, 3)``: the whole
     goal sequence in the world frame (x, y, yaw), padded by repeating the last goal;
     ``num_goals (B,)``; ``k (B,)`` goals reached so far; ``time_left (B,)`` s until the episode's
-    time limit; ``episode_length (B,)`` s, the time limit.
+    time limit; ``episode_length (B,)`` s, the time limit; ``thresholds``: the task's reach
+    thresholds (:class:`~smoothturn.task.Thresholds`, scalar fields or ``(B,)`` arrays; None where
+    the caller does not say), for controllers that plan through the reach regions.
     """
 
     lookahead_b: np.ndarray
@@ -55,9 +58,27 @@ class Commands:
     k: np.ndarray
     time_left: np.ndarray
     episode_length: np.ndarray
+    thresholds: Thresholds | None = None
 
     def select(self, idx) -> Commands:
-        return Commands(**{f.name: getattr(self, f.name)[idx] for f in fields(self)})
+        out = {f.name: getattr(self, f.name)[idx] for f in fields(self) if f.name != "thresholds"}
+        return Commands(**out, thresholds=select_thresholds(self.thresholds, idx))
+
+    def thresholds_of(self, env: int) -> Thresholds | None:
+        """The reach thresholds of env ``env`` with scalar fields (None if unknown)."""
+        th = self.thresholds
+        if th is None:
+            return None
+        return Thresholds(*(float(np.asarray(getattr(th, f.name)).reshape(-1)[env])
+                            if np.ndim(getattr(th, f.name)) else float(getattr(th, f.name)) for f in fields(th)))
+
+
+def select_thresholds(th: Thresholds | None, idx) -> Thresholds | None:
+    """``th`` with its per-env ``(B,)`` fields indexed by ``idx`` (scalar fields kept)."""
+    if th is None:
+        return None
+    return Thresholds(*(getattr(th, f.name)[idx] if np.ndim(getattr(th, f.name)) else getattr(th, f.name)
+                        for f in fields(th)))
 
 
 class Controller(ABC):

@@ -133,7 +133,7 @@ class EpisodeBatch:
         return Commands(lookahead_b=tr.lookahead(self.seen.pose_w), goals_w=tr.goals_w.copy(),
                         num_goals=tr.num_goals.copy(), k=tr.k.copy(),
                         time_left=np.full(B, max(self.time_limit - self.time, 0.0)),
-                        episode_length=np.full(B, self.time_limit))
+                        episode_length=np.full(B, self.time_limit), thresholds=tr.thresholds)
 
     def _sample(self, j: int) -> tuple[float, float, float, float]:
         s = self.state

@@ -88,6 +88,15 @@ class PlannerConfig:
     #: rest at the last goal). A task ends when the last goal is reached; a robot that misses it
     #: comes back and stops there (``miss_grace``).
     run_out: float = 0.0
+    #: pass each goal anywhere inside its reach region (:mod:`.reach`) instead of at its centre with
+    #: its yaw, when the planner knows the thresholds (``LookaheadPlanner.reset(..., thresholds=)``)
+    reach_slack: bool = False
+    #: distance kept inside ε_xy by the pass points [m]
+    reach_xy_margin: float = 0.08
+    #: heading kept inside ε_θ by the pass yaws [rad]
+    reach_yaw_margin: float = math.radians(10.0)
+    #: largest offset of a pass yaw from the goal's yaw [rad] (caps ε_θ = inf)
+    reach_yaw_max: float = math.radians(45.0)
 
     def __post_init__(self):
         if not (callable(self.corner_speed_rule) or self.corner_speed_rule == "cos_half"):
@@ -113,6 +122,10 @@ class PlannerConfig:
             raise ValueError("PlannerConfig.pass_speed_fractions must each be in (0, 1]")
         if not (math.isfinite(self.miss_grace) and self.miss_grace >= 0.0):
             raise ValueError("PlannerConfig.miss_grace must be finite and >= 0")
+        for name in ("reach_xy_margin", "reach_yaw_margin", "reach_yaw_max"):
+            value = getattr(self, name)
+            if not (math.isfinite(value) and value >= 0.0):
+                raise ValueError(f"PlannerConfig.{name} must be finite and >= 0, got {value!r}")
 
     def corner_speed(self, turn: float) -> float:
         """Speed (m/s) allowed through a goal where the path turns by ``|turn|`` rad."""

@@ -54,6 +54,13 @@ Turning while moving (``turn_speed_product`` C)
     against 5.28 s without), because the synchronized yaw turns over the whole segment rather
     than at low speed near the corner.
 
+Reach regions (``reach_slack``)
+    Given the task's thresholds (``LookaheadPlanner.reset(..., thresholds=)``), each plan passes
+    every goal at a point inside its reach disc and with a yaw inside its heading window, less
+    margins (:func:`.reach.pass_targets`: the shortest path through the discs, the least heading
+    travel through the windows), rather than at its centre with its yaw. A missed goal is still
+    recovered at its centre. ``benchmarks/bench_planner.py`` compares both with the point-mass bound.
+
 Missed goals, holding, yaw unwrapping (:class:`LookaheadPlanner`)
     Goal yaws are unwrapped once per goal sequence (:func:`unwrap_goal_yaws`: the short way; a
     heading change within 3° of 180° turns toward the side the goal lies on) and every replan
@@ -73,6 +80,7 @@ import numpy as np
 from smoothturn.geometry import wrap_to_pi
 
 from .config import PlannerConfig, PlannerError, PlannerLimits, Reference, check_goals, check_state
+from .reach import pass_targets
 from .segments import ChainTrajectory, Segment, plan_segment, unit_or
 
 __all__ = [
@@ -264,6 +272,7 @@ class LookaheadPlanner:
         self.config = PlannerConfig() if config is None else config
         self.goals_w: np.ndarray = np.zeros((0, 3))  #: (N, 3) goals of the last reset
         self.goal_yaws: np.ndarray = np.zeros(0)  #: (N,) their unwrapped target yaws
+        self.thresholds = None  #: the task's reach thresholds of the last reset (None: aim at centres)
         self.trajectory: ChainTrajectory | None = None
         self.goal_index = 0
         #: number of replans since :meth:`reset` (the initial plan is not counted).
@@ -280,17 +289,32 @@ class LookaheadPlanner:
         end = k + 1 if stop_here else n
         goals, yaws = self.goals_w[k:end], self.goal_yaws[k:end]
         d = self.config.run_out
+        beyond = None
         if not stop_here and end == n and d > 0.0 and self.config.lookahead:
             # pass the last goal moving, along its heading, and come to rest d metres beyond it
             last = goals[-1]
-            beyond = [last[0] + d * math.cos(last[2]), last[1] + d * math.sin(last[2]), last[2]]
+            beyond = np.array([last[0] + d * math.cos(last[2]), last[1] + d * math.sin(last[2]), last[2]])
+        th = self.thresholds
+        if th is not None and self.config.reach_slack and self.config.lookahead and not stop_here:
+            c = self.config
+            points, yaws = pass_targets(start[:2], float(start[2]), goals, yaws, float(th.xy), float(th.yaw),
+                                        c.reach_xy_margin, c.reach_yaw_margin, c.reach_yaw_max,
+                                        None if beyond is None else beyond[:2])
+            goals = np.column_stack([points, yaws])
+        if beyond is not None:
             goals = np.vstack([goals, beyond])
             yaws = np.append(yaws, yaws[-1])
         return plan_through_goals(start, goals, self.config, t_start=t, start_acc_w=start_acc, goal_yaws=yaws)
 
-    def reset(self, goals_w, state_w, t: float = 0.0) -> None:
-        """Plan from ``state_w`` (6,) through all ``goals_w`` (N, 3) starting at time ``t`` s."""
+    def reset(self, goals_w, state_w, t: float = 0.0, thresholds=None) -> None:
+        """Plan from ``state_w`` (6,) through all ``goals_w`` (N, 3) starting at time ``t`` s.
+
+        ``thresholds``: the task's reach thresholds (:class:`smoothturn.task.Thresholds`, its
+        direct-switch ``xy`` and ``yaw``); with ``PlannerConfig.reach_slack`` the plans pass each
+        goal inside that region (:mod:`.reach`) rather than at its centre.
+        """
         self.goals_w = check_goals(goals_w).copy()
+        self.thresholds = thresholds
         state = check_state(state_w)
         self.goal_yaws = unwrap_goal_yaws(state[2], self.goals_w, state[:2])
         self.goal_index = 0

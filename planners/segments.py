@@ -85,7 +85,9 @@ class ChainTrajectory:
                 raw[n, :, 2] = [v[0] for v in seg.yaw_traj.at_time(min(ts, ty))]
                 if ts >= ty:  # the heading has arrived: it holds (rate and acceleration 0)
                     raw[n, 1:, 2] = 0.0
-            after[n] = tt > seg.t0 + seg.duration  # after the end: hold the final pose at rest
+            # after the chain's end: hold the final pose at rest (only the last segment: at a pass time
+            # tt can exceed its segment's end by rounding, and the robot is passing the goal moving)
+            after[n] = i == len(segs) - 1 and tt > seg.t0 + seg.duration
         rot = self._rots[idx]  # (T, 2, 2)
         out = raw.copy()
         out[:, :, :2] = (rot[:, None] @ raw[:, :, :2, None])[..., 0]

@@ -446,3 +446,15 @@ def test_position_replan_keeps_the_reference_heading():
     assert planner.update(t + 0.1, state, 1)
     after = planner.sample(t + 0.1)
     np.testing.assert_allclose([after.pos[2], after.vel[2]], [state[2], state[5]], atol=1e-9)
+
+
+@pytest.mark.parametrize("name", ["90ccw", "150zigzag"])
+def test_sample_at_a_pass_time_is_the_pass_state(name):
+    """At exactly a goal's pass time the reference is moving at that goal's pass velocity (a pass
+    time can exceed its segment's end by rounding; only the chain's end holds at rest)."""
+    planner = LookaheadPlanner(mpc_planner_config())
+    planner.reset(TRACKS[name], START)
+    traj = planner.trajectory
+    for i, t in enumerate(traj.segment_end_times[:-1]):
+        ref = traj.at_time(float(t))
+        np.testing.assert_allclose(ref.vel[:2], traj.pass_velocities_w[i], atol=1e-6)

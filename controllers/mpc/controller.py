@@ -183,7 +183,8 @@ class MPCController(Controller):
             n = int(commands.num_goals[e])
             try:
                 goals = np.asarray(commands.goals_w[e, :n], dtype=float)
-                self.planners[e].reset(goals, planar[e], t=float(state.time[e]))
+                self.planners[e].reset(goals, planar[e], t=float(state.time[e]),
+                                       thresholds=commands.thresholds_of(int(e)))
             except Exception:  # noqa: BLE001 — a planner failure holds this env's pose
                 self.counters["planner_errors"][e] += 1
                 self.holding[e] = True
