@@ -142,10 +142,9 @@ def pass_targets(start_xy, start_yaw: float, goals_w, goal_yaws, eps_xy: float, 
     after the last goal (the planner's run-out), so the last pass point lies on the way there.
     """
     goals = np.asarray(goals_w, dtype=float).reshape(-1, 3)
-    r = max(0.0, float(eps_xy) - float(xy_margin)) if math.isfinite(eps_xy) else math.inf
+    # an unbounded position region is reached wherever the robot is: aim at the centres then
+    r = max(0.0, float(eps_xy) - float(xy_margin)) if math.isfinite(eps_xy) else 0.0
     h = min(max(0.0, float(eps_theta) - float(yaw_margin)), float(yaw_max))
-    if not math.isfinite(r):
-        raise ValueError("pass_targets needs a finite eps_xy")
     centers, radii = goals[:, :2], np.full(goals.shape[0], r)
     if run_out_xy is not None:
         centers = np.vstack([centers, np.asarray(run_out_xy, dtype=float).reshape(1, 2)])

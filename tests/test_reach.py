@@ -97,8 +97,19 @@ def test_pass_targets_lie_inside_the_reach_region_less_the_margins():
     # inf heading threshold: capped at yaw_max
     _, free = pass_targets(np.zeros(2), 0.0, goals, yaws, 0.2, math.inf, 0.08, 0.1, math.radians(45))
     assert np.all(np.abs(free - yaws) <= math.radians(45) + 1e-12)
-    with pytest.raises(ValueError):
-        pass_targets(np.zeros(2), 0.0, goals, yaws, math.inf, 0.5, 0.08, 0.1, 0.5)
+    # an unbounded position region: the centres
+    pts_inf, _ = pass_targets(np.zeros(2), 0.0, goals, yaws, math.inf, 0.5, 0.08, 0.1, 0.5)
+    np.testing.assert_allclose(pts_inf, goals[:, :2])
+
+
+@pytest.mark.parametrize("seed", range(5))
+def test_reach_planner_plans_random_tracks_and_a_start_inside_the_first_region(seed):
+    track = random_track(8, seed)
+    for start_xy in (track.start_w[:2], track.goals_w[0, :2] + 0.05):
+        planner = _reach_planner(HEADLINE)
+        planner.reset(track.goals_w, np.array([*start_xy, track.start_w[2], 0.0, 0.0, 0.0]), thresholds=HEADLINE)
+        traj = planner.trajectory
+        assert np.all(np.isfinite(traj.segment_end_times)) and traj.num_segments == track.num_goals + 1
 
 
 def _reach_planner(thresholds, **kw):
