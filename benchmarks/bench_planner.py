@@ -8,9 +8,9 @@ two planners with the MPC's limits (``mpc_planner_config``):
   (:mod:`smoothturn.planners.reach`).
 
 Printed per track: the time at which each one's reference reaches the last goal, replanning at
-every goal as the MPC does (the robot on the reference), and the point-mass lower bound (the
-shortest path through the reach discs covered at the planner's acceleration limit up to its speed
-limit, :func:`~smoothturn.planners.reach.point_mass_lower_bound`); then the milliseconds per replan
+every goal as the MPC does (the robot on the reference), and the evaluation's point-mass lower
+bound at the planner's speed and acceleration limits (:func:`smoothturn.eval.metrics.lower_bound_time`,
+docs/eval.md); then the milliseconds per replan
 of each (the initial plan and one replan at every goal, the robot following the reference exactly).
 The centre planner is the reference the reach planner is compared to, measured in the same run::
 
@@ -29,7 +29,7 @@ import numpy as np
 
 from smoothturn.controllers.mpc import mpc_planner_config
 from smoothturn.planners import LookaheadPlanner
-from smoothturn.planners.reach import point_mass_lower_bound
+from smoothturn.eval.metrics import GRAVITY, lower_bound_time
 from smoothturn.task import Thresholds
 from smoothturn.tracks import PAPER_TRACKS, paper_track, random_track
 
@@ -75,7 +75,7 @@ def main(argv=None) -> int:
         for name, cfg in configs.items():
             times[name], c = plan_and_replan(LookaheadPlanner(cfg), tr, th)
             costs[name] += c
-        bound = point_mass_lower_bound(tr.start_w[:2], tr.goals_w, th.xy, lim.v_max, lim.a_max)
+        bound = lower_bound_time(tr, th, v_max=lim.v_max, friction=lim.a_max / GRAVITY)
         for name in times:
             ratios[name].append(times[name] / bound)
         print(f"{tr.name:>14} | " + " | ".join(f"{times[n]:11.2f}" for n in configs) + f" | {bound:7.2f} | "

@@ -1,4 +1,4 @@
-"""Pass targets inside the task's reach regions, and the point-mass lower bound on a track's time.
+"""Pass targets inside the task's reach regions: where and with what heading a plan passes each goal.
 
 The direct switch (the paper's Eq. 2) fires anywhere within ``eps_xy`` of a goal's position with the
 heading within ``eps_theta`` of its yaw. A reference that aims at goal centres with the goal's yaw
@@ -19,10 +19,6 @@ yaw_max)`` of the goal's yaw:
 
 The margins leave room for the controller's tracking error: a robot that passes outside the real
 region is not switched, and the planner's missed-goal rule brings it back to the centre at rest.
-
-:func:`point_mass_lower_bound` is a bound no controller can beat with the given speed and
-acceleration limits: the shortest path through the full discs (radius ``eps_xy``) travelled from
-rest at the acceleration limit up to the speed limit, with curvature and heading ignored.
 """
 from __future__ import annotations
 
@@ -32,8 +28,7 @@ import clarabel
 import numpy as np
 from scipy import sparse
 
-__all__ = ["disc_path", "interval_path", "path_length", "pass_targets", "point_mass_lower_bound",
-           "straight_line_time"]
+__all__ = ["disc_path", "interval_path", "path_length", "pass_targets"]
 
 def disc_path(start_xy, centers, radii) -> np.ndarray:
     """Pass points (m, 2) of the shortest path from ``start_xy`` (2,) through the discs
@@ -152,24 +147,3 @@ def pass_targets(start_xy, start_yaw: float, goals_w, goal_yaws, eps_xy: float, 
     points = disc_path(start_xy, centers, radii)[: goals.shape[0]]
     yaws = interval_path(start_yaw, np.asarray(goal_yaws, dtype=float), h)
     return points, yaws
-
-
-def straight_line_time(length: float, v_max: float, a_max: float, v0: float = 0.0) -> float:
-    """Least time (s) to cover ``length`` m from speed ``v0`` with |acceleration| ≤ ``a_max`` and
-    speed ≤ ``v_max``, not stopping at the end."""
-    if length <= 0.0:
-        return 0.0
-    v0 = min(max(float(v0), 0.0), v_max)
-    d_ramp = (v_max**2 - v0**2) / (2.0 * a_max)
-    if length <= d_ramp:
-        return (math.sqrt(v0**2 + 2.0 * a_max * length) - v0) / a_max
-    return (v_max - v0) / a_max + (length - d_ramp) / v_max
-
-
-def point_mass_lower_bound(start_xy, goals_w, eps_xy: float, v_max: float, a_max: float) -> float:
-    """Lower bound (s) on the time to reach every goal of ``goals_w`` (m, 3) in order from rest at
-    ``start_xy``: the shortest path through the discs of radius ``eps_xy`` covered at the
-    acceleration limit up to the speed limit (heading, curvature and the stop switch ignored)."""
-    goals = np.asarray(goals_w, dtype=float).reshape(-1, 3)
-    pts = disc_path(start_xy, goals[:, :2], np.full(goals.shape[0], float(eps_xy)))
-    return straight_line_time(path_length(start_xy, pts), v_max, a_max)

@@ -10,14 +10,8 @@ import pytest
 
 from smoothturn.controllers.mpc import mpc_planner_config
 from smoothturn.planners import LookaheadPlanner
-from smoothturn.planners.reach import (
-    disc_path,
-    interval_path,
-    pass_targets,
-    path_length,
-    point_mass_lower_bound,
-    straight_line_time,
-)
+from smoothturn.eval.metrics import GRAVITY, lower_bound_time
+from smoothturn.planners.reach import disc_path, interval_path, pass_targets, path_length
 from smoothturn.task import Thresholds
 from smoothturn.tracks import PAPER_TRACKS, paper_track, random_track
 
@@ -153,29 +147,18 @@ def test_reach_planner_recovers_a_missed_goal_at_its_centre():
     np.testing.assert_allclose(late.pos[:2], goals[0, :2], atol=1e-6)
 
 
-def test_straight_line_time_against_integration():
-    """The 1-D bang-bang time against a forward-Euler integration at 0.1 ms."""
-    for length, v_max, a_max, v0 in [(0.3, 3.0, 5.0, 0.0), (5.0, 3.0, 5.0, 0.0), (5.0, 2.0, 3.0, 1.0)]:
-        x, v, t, dt = 0.0, v0, 0.0, 1e-4
-        while x < length:
-            v = min(v + a_max * dt, v_max)
-            x += v * dt
-            t += dt
-        assert straight_line_time(length, v_max, a_max, v0) == pytest.approx(t, abs=2e-3)
-
-
 @pytest.mark.parametrize("track", [*(paper_track(n) for n in PAPER_TRACKS), *(random_track(8, s) for s in range(4))],
                          ids=lambda t: t.name)
 @pytest.mark.parametrize("slack", [False, True])
 def test_no_plan_beats_the_point_mass_lower_bound(track, slack):
     """Every plan under the same speed and acceleration limits reaches the last goal's region no
-    sooner than the bound (the plan passes the last goal's centre or a point inside its region)."""
+    sooner than the evaluation's point-mass bound at those limits."""
     cfg = mpc_planner_config()
     planner = LookaheadPlanner(replace(cfg, reach_slack=slack))
     start = np.array([*track.start_w, 0.0, 0.0, 0.0])
     planner.reset(track.goals_w, start, thresholds=HEADLINE)
     t_last = planner.trajectory.segment_end_times[track.num_goals - 1]
-    bound = point_mass_lower_bound(track.start_w[:2], track.goals_w, HEADLINE.xy, cfg.limits.v_max, cfg.limits.a_max)
+    bound = lower_bound_time(track, HEADLINE, v_max=cfg.limits.v_max, friction=cfg.limits.a_max / GRAVITY)
     assert 0.0 < bound <= t_last
 
 
