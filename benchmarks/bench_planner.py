@@ -28,8 +28,8 @@ from dataclasses import replace
 import numpy as np
 
 from smoothturn.controllers.mpc import mpc_planner_config
-from smoothturn.planners import LookaheadPlanner
 from smoothturn.eval.metrics import GRAVITY, lower_bound_time
+from smoothturn.planners import LookaheadPlanner
 from smoothturn.task import Thresholds
 from smoothturn.tracks import PAPER_TRACKS, paper_track, random_track
 

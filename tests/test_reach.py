@@ -9,8 +9,8 @@ import numpy as np
 import pytest
 
 from smoothturn.controllers.mpc import mpc_planner_config
-from smoothturn.planners import LookaheadPlanner
 from smoothturn.eval.metrics import GRAVITY, lower_bound_time
+from smoothturn.planners import LookaheadPlanner
 from smoothturn.planners.reach import disc_path, interval_path, pass_targets, path_length
 from smoothturn.task import Thresholds
 from smoothturn.tracks import PAPER_TRACKS, paper_track, random_track
