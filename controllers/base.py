@@ -66,11 +66,8 @@ class Commands:
 
     def thresholds_of(self, env: int) -> Thresholds | None:
         """The reach thresholds of env ``env`` with scalar fields (None if unknown)."""
-        th = self.thresholds
-        if th is None:
-            return None
-        return Thresholds(*(float(np.asarray(getattr(th, f.name)).reshape(-1)[env])
-                            if np.ndim(getattr(th, f.name)) else float(getattr(th, f.name)) for f in fields(th)))
+        th = select_thresholds(self.thresholds, env)
+        return None if th is None else Thresholds(*(float(getattr(th, f.name)) for f in fields(th)))
 
 
 def select_thresholds(th: Thresholds | None, idx) -> Thresholds | None:
