@@ -109,7 +109,7 @@ def interval_path(start, centers, half_widths) -> np.ndarray:
     if np.any(h < 0) or np.isnan(h).any() or not (np.isfinite(c).all() and math.isfinite(float(start))):
         raise ValueError("interval_path needs finite centres and a start, and half widths >= 0")
     lo_i, hi_i = c - h, c + h
-    y = np.clip(np.full(c.shape, float(start)), lo_i, hi_i) if c.size else c.copy()
+    y = np.empty_like(c)
     # forward pass: each value as close to the previous as its interval allows (least travel), then
     # a backward pass pulls a value toward its centre where that costs no travel: within the span
     # of its two neighbours
