@@ -48,7 +48,7 @@ def plan_and_replan(planner: LookaheadPlanner, track, thresholds: Thresholds) ->
         t0 = time.perf_counter()
         planner.update(t, np.concatenate([ref.pos, ref.vel]), k)
         costs.append(time.perf_counter() - t0)
-    return float(planner.trajectory.segment_end_times[0 if track.num_goals > 1 else track.num_goals - 1]), costs
+    return float(planner.trajectory.segment_end_times[0]), costs
 
 
 def main(argv=None) -> int:
@@ -82,7 +82,7 @@ def main(argv=None) -> int:
               + " ".join(f"{times[n] / bound:.2f}" for n in configs))
     for name in configs:
         ms = np.array(costs[name]) * 1e3
-        print(f"{name:>11}: time/bound median {statistics.median(ratios[name]):.2f}, max {max(ratios[name]):.2f}; "
+        print(f"{name:>11} over all {len(tracks)} tracks: time/bound median {statistics.median(ratios[name]):.2f}, max {max(ratios[name]):.2f}; "
               f"ms per plan: median {np.median(ms):.1f}, p95 {np.percentile(ms, 95):.1f} ({ms.size} plans)")
     return 0
 
