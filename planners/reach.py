@@ -28,7 +28,7 @@ import clarabel
 import numpy as np
 from scipy import sparse
 
-__all__ = ["disc_path", "interval_path", "path_length", "pass_targets"]
+__all__ = ["disc_path", "interval_path", "pass_targets"]
 
 def disc_path(start_xy, centers, radii) -> np.ndarray:
     """Pass points (m, 2) of the shortest path from ``start_xy`` (2,) through the discs
@@ -92,12 +92,6 @@ def disc_path(start_xy, centers, radii) -> np.ndarray:
         if float(np.linalg.norm(q - c[i])) <= r[i]:
             p[i] = q
     return p
-
-
-def path_length(start_xy, points) -> float:
-    """Length (m) of the polyline from ``start_xy`` through ``points`` (m, 2)."""
-    pts = np.vstack([np.asarray(start_xy, dtype=float).reshape(1, 2), np.asarray(points, dtype=float).reshape(-1, 2)])
-    return float(np.linalg.norm(np.diff(pts, axis=0), axis=1).sum())
 
 
 def interval_path(start, centers, half_widths) -> np.ndarray:

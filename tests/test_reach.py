@@ -11,11 +11,17 @@ import pytest
 from smoothturn.controllers.mpc import mpc_planner_config
 from smoothturn.eval.metrics import GRAVITY, lower_bound_time
 from smoothturn.planners import LookaheadPlanner
-from smoothturn.planners.reach import disc_path, interval_path, pass_targets, path_length
+from smoothturn.planners.reach import disc_path, interval_path, pass_targets
 from smoothturn.task import Thresholds
 from smoothturn.tracks import PAPER_TRACKS, paper_track, random_track
 
 HEADLINE = Thresholds(0.2, math.pi / 6, 0.5, math.pi / 3)
+
+
+def path_length(start_xy, points) -> float:
+    """Length of the polyline from ``start_xy`` through ``points`` (m, 2)."""
+    pts = np.vstack([np.reshape(start_xy, (1, 2)), np.reshape(points, (-1, 2))])
+    return float(np.linalg.norm(np.diff(pts, axis=0), axis=1).sum())
 
 
 def _disc_grid(c, r, n=121):
