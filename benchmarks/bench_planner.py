@@ -82,7 +82,8 @@ def main(argv=None) -> int:
               + " ".join(f"{times[n] / bound:.2f}" for n in configs))
     for name in configs:
         ms = np.array(costs[name]) * 1e3
-        print(f"{name:>11} over all {len(tracks)} tracks: time/bound median {statistics.median(ratios[name]):.2f}, max {max(ratios[name]):.2f}; "
+        print(f"{name:>11} over all {len(tracks)} tracks: time/bound median "
+              f"{statistics.median(ratios[name]):.2f}, max {max(ratios[name]):.2f}; "
               f"ms per plan: median {np.median(ms):.1f}, p95 {np.percentile(ms, 95):.1f} ({ms.size} plans)")
     return 0
 
