@@ -297,6 +297,48 @@ def test_train_resume_export_roundtrip(tmp_path):
         PolicyController(out)
 
 
+@pytest.mark.slow
+def test_init_starts_a_new_run_from_another_runs_weights(tmp_path):
+    """``train(init=...)``: the new run's first actor is the parent's, with a fresh optimizer and its
+    own counters; it may change the randomization; policy.json records the parent; a checkpoint of
+    another observation layout is refused with a clear error."""
+    parent = tmp_path / "parent"
+    train("smoothturn", parent, num_envs=16, iterations=2, ppo=SMALL_PPO, nthread=1, print_fn=lambda s: None)
+    ck = torch.load(parent / "checkpoint.pt", weights_only=False)
+    ck["curriculum"]["c"] = 0.35
+    torch.save(ck, parent / "checkpoint.pt")
+    child = tmp_path / "child"
+    s = train("smoothturn", child, num_envs=16, iterations=1, ppo=SMALL_PPO, nthread=1, print_fn=lambda s: None,
+              init=parent / "checkpoint.pt", env_overrides={"randomization": {"added_mass": [-1.0, 5.0]}})
+    assert s["iterations"] == 1 and s["samples"] == 4 * 16  # this run's own counters
+    assert 0.3 <= s["curriculum_c"] <= 0.4  # the parent's curriculum level, moved by at most one update
+    meta = json.loads((child / "policy.json").read_text())
+    assert meta["init"]["iterations"] == 2 and meta["init"]["samples"] == 2 * 4 * 16
+    assert json.loads((child / "config.json").read_text())["init"] == meta["init"]
+    # one PPO update moves the weights away from the parent's, but not far: the run started from them
+    a, b = (torch.load(p / "checkpoint.pt", weights_only=False)["actor_state_dict"] for p in (parent, child))
+    w = next(k for k in a if k.endswith("weight"))
+    assert not torch.equal(a[w], b[w])
+    scratch = tmp_path / "scratch"  # another seed: other initial weights
+    train("smoothturn", scratch, num_envs=16, iterations=1, seed=5, ppo=SMALL_PPO, nthread=1,
+          print_fn=lambda s: None)
+    c = torch.load(scratch / "checkpoint.pt", weights_only=False)["actor_state_dict"]
+    assert (b[w] - a[w]).norm() < (c[w] - a[w]).norm()
+    # resuming the child keeps the record
+    train("smoothturn", child, num_envs=16, iterations=1, ppo=SMALL_PPO, nthread=1, resume=True,
+          env_overrides={"randomization": {"added_mass": [-1.0, 5.0]}}, print_fn=lambda s: None)
+    assert json.loads((child / "policy.json").read_text())["init"] == meta["init"]
+    with pytest.raises(ValueError, match="give one of them"):
+        train("smoothturn", child, num_envs=16, iterations=1, ppo=SMALL_PPO, resume=True,
+              init=parent / "checkpoint.pt", print_fn=lambda s: None)
+    with pytest.raises(ValueError, match="observation layout"):
+        train("smoothturn", tmp_path / "n3", num_envs=16, iterations=1, ppo=SMALL_PPO, nthread=1,
+              init=parent / "checkpoint.pt", env_overrides={"num_goals": 3, "n_lookahead": 3},
+              print_fn=lambda s: None)
+    with pytest.raises(FileNotFoundError, match="no checkpoint"):
+        train("smoothturn", tmp_path / "x", num_envs=4, iterations=1, ppo=SMALL_PPO, init=tmp_path / "none.pt")
+
+
 def test_resume_accepts_settings_added_later_at_their_defaults():
     """A checkpoint saved before a nested setting existed resumes while the setting is at its default."""
     from smoothturn.rl.train import _check_same_config

@@ -21,6 +21,9 @@ def add_cli(sub) -> None:
     p.add_argument("--seed", type=int, default=None, help="seed of the envs and the initial weights (default 0)")
     p.add_argument("--out", default=None, help="run directory (default runs/<task>)")
     p.add_argument("--resume", action="store_true", help="continue from OUT/checkpoint.pt")
+    p.add_argument("--init", default=None, metavar="CHECKPOINT",
+                   help="start a new run from another run's checkpoint (its actor, critic and curriculum level; "
+                        "a fresh optimizer), e.g. assets/policies/smoothturn/checkpoint.pt; policy.json records it")
     p.add_argument("--save-every", type=int, default=None, metavar="ITERATIONS",
                    help="iterations between checkpoints (rsl-rl's save_interval; default 50)")
     p.add_argument("--max-minutes", type=float, default=None, help="stop (and export) after this wall time")
@@ -144,7 +147,7 @@ def _cli(args) -> int:
         summary = train(task, out, num_envs=run["num_envs"], iterations=run["iterations"], seed=run["seed"],
                         resume=args.resume, ppo=ppo, nthread=args.threads, torch_threads=args.torch_threads,
                         max_minutes=args.max_minutes, env_overrides=overrides,
-                        print_fn=lambda s: print(s, flush=True), probe=probe)
+                        print_fn=lambda s: print(s, flush=True), probe=probe, init=args.init)
     except (FileNotFoundError, ValueError) as exc:
         raise UserError(str(exc)) from None
     print(f"done: {summary['iterations']} iterations, {summary['samples'] / 1e6:.2f} M samples, "

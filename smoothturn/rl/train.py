@@ -141,6 +141,8 @@ class TrainingRunner(OnPolicyRunner):
         self.probe = probe if probe is not None and probe.enabled else None
         self._next_probe_s: float | None = None  #: run wall time [s] of the next probe (set by open_csv)
         self.samples, self.wall0 = 0, 0.0
+        #: the run this one started from (``train(init=...)``): its checkpoint, iterations, samples, wall time
+        self.init_info: dict | None = None
         self.t_start = time.time()
         self.stop_signal: int | None = None  #: set by SIGTERM/SIGHUP: stop (save, export) after this iteration
         _wrap_logger(self.logger, self, print_fn, max_minutes)
@@ -151,7 +153,7 @@ class TrainingRunner(OnPolicyRunner):
         d = self.alg.save()
         d.update(iter=self.current_learning_iteration, infos=infos, samples=self.samples,
                  wall_time=self.wall_time(), curriculum=self.env.curriculum.state_dict(),
-                 env_config=self.env.cfg.to_dict(), obs_version=obs_mod.OBS_VERSION)
+                 env_config=self.env.cfg.to_dict(), obs_version=obs_mod.OBS_VERSION, init=self.init_info)
         with atomic_path(Path(path)) as tmp:
             torch.save(d, tmp)
         latest = self.out_dir / "checkpoint.pt"
@@ -170,7 +172,25 @@ class TrainingRunner(OnPolicyRunner):
         self.env.curriculum.load_state_dict(ckpt["curriculum"])
         self.current_learning_iteration = int(ckpt["iter"]) + 1  # the next iteration to run
         self.samples, self.wall0 = int(ckpt["samples"]), float(ckpt["wall_time"])
+        self.init_info = ckpt.get("init")
         return ckpt
+
+    def init_from(self, path: Path, ckpt: dict) -> None:
+        """Start from another run's checkpoint ``ckpt`` (read from ``path``): its actor and critic (with
+        their observation normalizers and action std) and its curriculum level; a fresh optimizer, and
+        the iteration, sample and wall-time counters of this run at 0."""
+        try:
+            self.alg.load(ckpt, {"actor": True, "critic": True}, True)
+        except RuntimeError as exc:  # torch's size-mismatch report: another observation layout or network
+            first = str(exc).strip().splitlines()
+            raise ValueError(f"--init: {path} does not fit this run's observation layout and network "
+                             f"({first[1].strip() if len(first) > 1 else first[0]}); start from a checkpoint "
+                             "trained with the same n_lookahead, actor_time_left and hidden_dims") from None
+        if "curriculum" in ckpt:
+            self.env.curriculum.load_state_dict(ckpt["curriculum"])
+        self.init_info = {"checkpoint": str(path), "iterations": int(ckpt["iter"]) + 1,
+                          "samples": int(ckpt.get("samples", 0)),
+                          "wall_time_s": round(float(ckpt.get("wall_time", 0.0)), 1)}
 
     # -------------------------------------------------------------- progress
     def run_minutes(self) -> float:
@@ -357,7 +377,7 @@ def plot_curve(out_dir: Path) -> Path | None:
 def train(task: str, out_dir: str | Path, num_envs: int = 1024, iterations: int = 1000, seed: int = 0,
           resume: bool = False, ppo: PPOConfig = PPOConfig(), nthread: int = 0, torch_threads: int | None = None,
           max_minutes: float | None = None, env_overrides: dict | None = None, print_fn=print,
-          probe: ProbeConfig | None = None) -> dict:
+          probe: ProbeConfig | None = None, init: str | Path | None = None) -> dict:
     """Train ``task`` ("smoothturn" | "baseline") for ``iterations`` more PPO iterations.
 
     ``env_overrides`` are :meth:`EnvConfig.from_dict` fields (N, n, thresholds, rewards, ...). The
@@ -365,14 +385,30 @@ def train(task: str, out_dir: str | Path, num_envs: int = 1024, iterations: int 
     gives the same run. With ``resume`` the run continues from ``out_dir/checkpoint.pt`` (model,
     optimizer, curriculum, counters; at most one ``save_interval`` is lost after an interruption);
     its env configuration must be the checkpoint's. ``probe``: the periodic evaluation on the paper's
-    tracks (:mod:`smoothturn.rl.probe`; ``None``: none). Returns a summary dict.
+    tracks (:mod:`smoothturn.rl.probe`; ``None``: none). ``init``: a new run that starts from another
+    run's checkpoint (:meth:`TrainingRunner.init_from`; e.g. the shipped policy fine-tuned under new
+    randomization); ``policy.json`` records it under ``init``. Returns a summary dict.
     """
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     if torch_threads:
         torch.set_num_threads(torch_threads)
     ckpt_path = out / "checkpoint.pt"
-    ckpt = None
+    ckpt = parent = None
+    init_path = None if init is None else Path(init)
+    if init_path is not None:
+        if resume:
+            raise ValueError("--init starts a new run from another run's checkpoint and --resume continues this "
+                             "one; give one of them (a run started with --init resumes with --resume alone)")
+        if not init_path.is_file():
+            raise FileNotFoundError(f"--init: no checkpoint at {init_path}")
+        parent = torch.load(init_path, weights_only=False)
+        if not isinstance(parent, dict) or "actor_state_dict" not in parent or "iter" not in parent:
+            raise ValueError(f"--init: {init_path} is not a checkpoint of smoothturn train (checkpoint.pt or "
+                             "model_N.pt)")
+        if parent.get("obs_version", obs_mod.OBS_VERSION) != obs_mod.OBS_VERSION:
+            raise ValueError(f"--init: {init_path} has observation version {parent.get('obs_version')}, this version "
+                             f"reads {obs_mod.OBS_VERSION}")
     if resume:
         if not ckpt_path.exists():
             raise FileNotFoundError(f"--resume: no checkpoint at {ckpt_path}")
@@ -389,8 +425,14 @@ def train(task: str, out_dir: str | Path, num_envs: int = 1024, iterations: int 
         runner.load(str(ckpt_path))
         print_fn(f"resumed from {ckpt_path} after iteration {runner.current_learning_iteration} "
                  f"({runner.samples / 1e6:.2f} M samples)")
+    elif parent is not None and init_path is not None:
+        runner.init_from(init_path, parent)
+        print_fn(f"starting from {init_path} ({runner.init_info['iterations']} iterations, "
+                 f"{runner.init_info['samples'] / 1e6:.2f} M samples)")
     (out / "config.json").write_text(json.dumps({"task": task, "env": env_cfg.to_dict(), "ppo": asdict(ppo),
-                                                 "rsl_rl": ppo.to_rsl_rl(), "seed": seed}, indent=2, default=str,
+                                                 "rsl_rl": ppo.to_rsl_rl(), "seed": seed,
+                                                 **({"init": runner.init_info} if runner.init_info else {})},
+                                                indent=2, default=str,
                                                 allow_nan=False))
     runner.open_csv(runner.current_learning_iteration if ckpt is not None else None)
     previous = _stop_on_signals(runner)
@@ -411,7 +453,8 @@ def train(task: str, out_dir: str | Path, num_envs: int = 1024, iterations: int 
                "curriculum_c": env.curriculum.c}
     export_policy(out, runner, env_cfg, {"iterations": done, "samples": runner.samples,
                                          "wall_time_s": round(summary["wall_time_s"], 1),
-                                         "curriculum_c": env.curriculum.c, "seed": seed})
+                                         "curriculum_c": env.curriculum.c, "seed": seed,
+                                         **({"init": runner.init_info} if runner.init_info else {})})
     plot_curve(out)
     return summary
 
