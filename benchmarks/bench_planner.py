@@ -1,11 +1,13 @@
 """The MPC's reference planner: plan time per replan, and each plan's time against the point-mass bound.
 
 For each track (the paper's four and ``--random`` random 8-goal tracks), at one threshold setting,
-two planners with the MPC's limits (``mpc_planner_config``):
+three planners with the MPC's limits (``mpc_planner_config``):
 
 - ``centre``: the shipped planner, aiming at every goal's centre with its yaw;
 - ``reach``: ``reach_slack=True``, passing each goal inside its reach region
-  (:mod:`smoothturn.planners.reach`).
+  (:mod:`smoothturn.planners.reach`);
+- ``reach+arc``: that, with corner speeds from the largest arc that fits each corner at the
+  planner's acceleration limit (``corner_speed_rule="lateral"``) instead of ``v_max cos(turn/2)``.
 
 Printed per track: the time at which each one's reference reaches the last goal, replanning at
 every goal as the MPC does (the robot on the reference), and the evaluation's point-mass lower
@@ -63,7 +65,8 @@ def main(argv=None) -> int:
     centre_cfg = mpc_planner_config()
     if args.a_max is not None:
         centre_cfg = replace(centre_cfg, limits=replace(centre_cfg.limits, a_max=args.a_max, j_max=6.0 * args.a_max))
-    configs = {"centre": centre_cfg, "reach": replace(centre_cfg, reach_slack=True)}
+    configs = {"centre": centre_cfg, "reach": replace(centre_cfg, reach_slack=True),
+               "reach+arc": replace(centre_cfg, reach_slack=True, corner_speed_rule="lateral")}
     lim = centre_cfg.limits
     tracks = [paper_track(n) for n in PAPER_TRACKS] + [random_track(8, s) for s in range(args.random)]
     print(f"thresholds {th.label()}; limits v_max {lim.v_max} m/s, a_max {lim.a_max} m/s²")

@@ -43,8 +43,9 @@ class PlannerConfig:
     """Planner configuration.
 
     lookahead: pass goals with the lookahead velocity (False: stop-and-go, rest at every goal).
-    corner_speed_rule: "cos_half" (``v_max cos(turn/2)^corner_exponent``) or a callable
-        ``(turn_rad >= 0, limits) -> speed m/s``.
+    corner_speed_rule: "cos_half" (``v_max cos(turn/2)^corner_exponent``), "lateral" (the speed at
+        which the corner's largest fitting arc needs ``corner_lateral_acc``: see :meth:`corner_speed`)
+        or a callable ``(turn_rad >= 0, limits) -> speed m/s``.
     brake_margin: fraction η of ``a_max`` assumed for speeding up / shedding speed along a
         segment in the lookahead rule (η < 1 leaves room for the jerk-limited ramps).
     cross_angle_min: smallest split angle α (rad) between along- and cross-track speed limits.
@@ -61,6 +62,10 @@ class PlannerConfig:
     #: the "cos_half" rule's speed scale is min(v_max, corner_speed_max) [m/s]: straights may be
     #: faster than what a corner is entered with
     corner_speed_max: float = math.inf
+    #: the "lateral" rule's lateral acceleration through a corner [m/s²] (0: ``limits.a_max``)
+    corner_lateral_acc: float = 0.0
+    #: the "lateral" rule's arc is tangent to both segments this fraction of the shorter one from the goal
+    corner_tangent_fraction: float = 0.5
     brake_margin: float = 0.5
     cross_angle_min: float = math.radians(10.0)
     acc_split_angles: tuple[float, ...] = tuple(math.radians(d) for d in (15.0, 30.0, 45.0, 60.0))
@@ -99,10 +104,14 @@ class PlannerConfig:
     reach_yaw_max: float = math.radians(45.0)
 
     def __post_init__(self):
-        if not (callable(self.corner_speed_rule) or self.corner_speed_rule == "cos_half"):
+        if not (callable(self.corner_speed_rule) or self.corner_speed_rule in ("cos_half", "lateral")):
             raise ValueError(
-                f"corner_speed_rule must be 'cos_half' or a callable, got {self.corner_speed_rule!r}"
+                f"corner_speed_rule must be 'cos_half', 'lateral' or a callable, got {self.corner_speed_rule!r}"
             )
+        if not (math.isfinite(self.corner_lateral_acc) and self.corner_lateral_acc >= 0.0):
+            raise ValueError(f"PlannerConfig.corner_lateral_acc must be finite and >= 0, got {self.corner_lateral_acc}")
+        if not 0.0 < self.corner_tangent_fraction <= 1.0:
+            raise ValueError("PlannerConfig.corner_tangent_fraction must be in (0, 1]")
         for name in ("corner_exponent", "replan_error", "replan_yaw_error", "dt"):
             value = getattr(self, name)
             if not (math.isfinite(value) and value > 0.0):
@@ -127,11 +136,26 @@ class PlannerConfig:
             if not (math.isfinite(value) and value >= 0.0):
                 raise ValueError(f"PlannerConfig.{name} must be finite and >= 0, got {value!r}")
 
-    def corner_speed(self, turn: float) -> float:
-        """Speed (m/s) allowed through a goal where the path turns by ``|turn|`` rad."""
+    def corner_speed(self, turn: float, length_in: float = math.inf, length_out: float = math.inf) -> float:
+        """Speed (m/s) allowed through a goal where the path turns by ``|turn|`` rad between segments of
+        ``length_in`` and ``length_out`` m.
+
+        "lateral": the arc tangent to both segments at ``corner_tangent_fraction`` × the shorter one
+        from the goal has radius ``R = t / tan(turn / 2)``; the speed is ``sqrt(a R)`` with ``a`` =
+        ``corner_lateral_acc`` (the friction cone's share for turning), capped by the "cos_half" scale.
+        """
         turn = abs(float(turn))
+        scale = min(self.limits.v_max, self.corner_speed_max)
         if callable(self.corner_speed_rule):
             v = float(self.corner_speed_rule(turn, self.limits))
+        elif self.corner_speed_rule == "lateral":
+            t = self.corner_tangent_fraction * min(float(length_in), float(length_out))
+            half = min(turn, math.pi) / 2.0
+            if half < 1e-9 or not math.isfinite(t):
+                v = scale
+            else:
+                acc = self.corner_lateral_acc if self.corner_lateral_acc > 0.0 else self.limits.a_max
+                v = min(scale, math.sqrt(acc * t * max(math.cos(half), 0.0) / math.sin(half)))
         else:
             v = min(self.limits.v_max, self.corner_speed_max) * max(0.0, math.cos(turn / 2.0)) ** self.corner_exponent
         return min(max(v, 0.0), self.limits.v_max)

@@ -26,7 +26,9 @@ Lookahead rule (pass-through velocity at goal i, for every goal but the last)
     direction: the bisector of the incoming and outgoing segment directions;
     speed: ``min(v_max cos α_min, v_corner(turn_i), v_turn_i, v_brake_i, v_reach_i)`` where
     ``turn_i`` is the angle between the two segments, ``v_corner = min(v_max, corner_speed_max) ·
-    cos(turn/2)^p`` (``corner_exponent`` p; a callable may replace it), ``v_turn_i =
+    cos(turn/2)^p`` (``corner_exponent`` p; ``corner_speed_rule="lateral"``: the speed of the largest
+    arc that fits the corner at a lateral acceleration, :meth:`PlannerConfig.corner_speed`; a
+    callable may replace it), ``v_turn_i =
     sqrt(C L_{i+1} / |Δψ_{i+1}|)`` with C = ``turn_speed_product`` and Δψ_{i+1} the heading change
     of the next segment (its mean speed L/T times its mean yaw rate Δψ/T stays ≤ C),
     ``v_brake_i = sqrt(v_{i+1}^2 + 2 η a_max L_{i+1})`` (a backward pass
@@ -145,7 +147,9 @@ def pass_through_velocities(start_xy, start_vel_xy, goals_w, config: PlannerConf
     speed = np.zeros(n)
     for i in range(n - 1):
         turn = abs(float(wrap_to_pi(math.atan2(dirs[i + 1][1], dirs[i + 1][0]) - math.atan2(dirs[i][1], dirs[i][0]))))
-        speed[i] = min(config.corner_speed(turn), v_top)
+        # the first segment starts at the robot, often part-way along its leg: its length does not
+        # bound the corner's arc (the forward pass below bounds the speed reachable from the start)
+        speed[i] = min(config.corner_speed(turn, lengths[i] if i > 0 else math.inf, lengths[i + 1]), v_top)
         if math.isfinite(config.turn_speed_product):  # the next segment turns the heading by dpsi
             dpsi = abs(float(wrap_to_pi(goals[i + 1, 2] - goals[i, 2])))
             if dpsi > 1e-6:  # mean speed L/T and yaw rate dpsi/T with L dpsi / T^2 <= C

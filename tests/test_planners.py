@@ -282,6 +282,35 @@ def test_custom_corner_rule():
     assert speeds[0] == pytest.approx(0.5, rel=1e-6)
 
 
+@pytest.mark.parametrize("turn_deg", [30.0, 90.0, 150.0])
+def test_lateral_corner_rule_is_the_speed_of_the_largest_fitting_arc(turn_deg):
+    """"lateral": the circle tangent to both segments at half the shorter one from the corner, found
+    here by least squares on its two tangency conditions, gives v = sqrt(a R); no turn gives the cap,
+    a half turn gives 0; and a plan with the rule keeps the planner's limits."""
+    a, l_in, l_out = 4.0, 1.2, 2.0
+    cfg = PlannerConfig(corner_speed_rule="lateral", corner_lateral_acc=a, corner_tangent_fraction=0.5)
+    phi = math.radians(turn_deg)
+    d1, d2 = np.array([1.0, 0.0]), np.array([math.cos(phi), math.sin(phi)])
+    t = 0.5 * min(l_in, l_out)
+    p1, p2 = -t * d1, t * d2  # tangency points, the corner at the origin
+    n1, n2 = np.array([-d1[1], d1[0]]), np.array([-d2[1], d2[0]])  # normals toward the turn (left)
+    # centre c = p1 + R n1 = p2 + R n2: two equations in (R, and the consistency of c)
+    A = np.column_stack([n1 - n2])
+    radius = float(np.linalg.lstsq(A, p2 - p1, rcond=None)[0][0])
+    assert np.linalg.norm(p1 + radius * n1 - (p2 + radius * n2)) < 1e-9
+    assert cfg.corner_speed(phi, l_in, l_out) == pytest.approx(min(cfg.limits.v_max, math.sqrt(a * radius)), rel=1e-9)
+    assert cfg.corner_speed(0.0, l_in, l_out) == pytest.approx(cfg.limits.v_max)
+    assert cfg.corner_speed(math.pi, l_in, l_out) == pytest.approx(0.0, abs=1e-6)
+    # longer legs allow a faster corner
+    assert cfg.corner_speed(phi, 2 * l_in, 2 * l_out) >= cfg.corner_speed(phi, l_in, l_out)
+    lim = cfg.limits
+    _, ref = dense(plan_through_goals(START, TRACKS["150zigzag"], cfg))
+    assert np.linalg.norm(ref.vel[:, :2], axis=1).max() <= lim.v_max * (1 + TOL)
+    assert np.linalg.norm(ref.acc[:, :2], axis=1).max() <= lim.a_max * (1 + TOL)
+    with pytest.raises(ValueError, match="corner_speed_rule"):
+        PlannerConfig(corner_speed_rule="arc")
+
+
 # ---------------------------------------------------------------- missed goals, holds, unwrapping,
 # the pass-velocity search, the speed × yaw-rate bound
 
