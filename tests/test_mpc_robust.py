@@ -242,3 +242,36 @@ def test_known_motor_strength_divides_the_commands():
         out.append(c.act(st, cm))
     np.testing.assert_allclose(out[1].tau, np.clip(out[0].tau / 0.8, -go2.TORQUE_LIMIT, go2.TORQUE_LIMIT))
     assert np.abs(out[0].tau).max() > 1.0
+
+
+@pytest.mark.slow
+def test_joint_swing_puts_the_swing_feedback_in_the_motors_pd():
+    """``swing_joint_kp``: while trotting, swing legs get the motors' joint PD (kp as set, target q with
+    J (q_target − q) = p_d − p for the swing point p_d) and only the legs' nonlinear effects as torque;
+    stance legs stay pure torque (kp 0); the robot trots 2 s toward a goal 1.5 m ahead without falling."""
+    from smoothturn.controllers.mpc.swing import swing_point
+
+    kp_j = 20.0
+    c = MPCController(MPCControllerConfig(robust=RobustConfig(swing_joint_kp=kp_j)))
+    sim, st = _state()
+    cm = goal_commands((1.5, 0.0, 0.0))
+    c.reset(None, cm, st)
+    checked = 0
+    for _ in range(400):
+        cmd = c.act(st, cm)
+        stance = c.gait.stance()[0]
+        kp = cmd.kp.reshape(4, 3)
+        assert np.all(kp[stance] == 0.0) and np.all(kp[~stance] == kp_j)
+        if (~stance).any():
+            kin = c.kin.compute(st.base_pos_w, st.base_quat_w, st.base_lin_vel_b, st.base_ang_vel_b, st.joint_pos,
+                                st.joint_vel)
+            p_d, _ = swing_point(c.swing_start, c.footholds, c.gait.swing_progress(),
+                                 c.gait.swing_duration()[:, None], c.cfg.swing.apex)
+            dq = (cmd.q - st.joint_pos).reshape(4, 3)
+            for leg in np.flatnonzero(~stance):
+                np.testing.assert_allclose(kin.jac_w[0, leg] @ dq[leg], p_d[0, leg] - kin.feet_w[0, leg], atol=1e-9)
+                np.testing.assert_allclose(cmd.tau.reshape(4, 3)[leg], kin.nle.reshape(1, 4, 3)[0, leg], atol=1e-9)
+            checked += 1
+        st = sim.step(cmd)
+        assert not st.fallen.any()
+    assert checked > 100 and st.base_pos_w[0, 0] > 1.0

@@ -231,13 +231,11 @@ class MPCController(Controller):
             raise ValueError(f"act() got {B} envs but reset() was called with {self.num_envs}")
         try:
             with np.errstate(all="ignore"):
-                tau, dq_des, kd, ok = self._act(state, commands)
+                tau, dq_des, kd, q, kp, ok = self._act(state, commands)
         except Exception:  # noqa: BLE001 — a bug must not kill the evaluation: stand everywhere
             self.counters["controller_errors"] += 1
             return MotorCommand.pd(np.tile(go2.DEFAULT_JOINT_POS, (B, 1)), STAND_KP, STAND_KD)
         stand = ~ok
-        kp = np.zeros((B, 12))
-        q = np.zeros((B, 12))
         if stand.any():
             q[stand] = go2.DEFAULT_JOINT_POS
             kp[stand] = STAND_KP
@@ -322,19 +320,21 @@ class MPCController(Controller):
                 self.observer.update(envs, state.time[envs], omega_w, state.base_lin_vel_w[envs])
             self._solve_mpc(envs, state, kin, stance)
         self.calls += 1
-        tau, dq_des, kd, f_sent = self._joint_commands(t, kin, stance, prog, t_sw)
+        tau, dq_des, kd, q_des, kp, f_sent = self._joint_commands(t, kin, stance, prog, t_sw, state.joint_pos)
         if self.observer is not None:
             lever = kin.feet_w - kin.com_w[:, None]
             k = 1.0 if self.weigher is None else self.weigher.scale[:, None, None]
             self.observer.record(*srb_accelerations(self.mass, self.inertia_b, kin.R, lever, f_sent / k))
-        out_ok = np.isfinite(tau).all(1) & np.isfinite(dq_des).all(1)
+        out_ok = np.isfinite(tau).all(1) & np.isfinite(dq_des).all(1) & np.isfinite(q_des).all(1)
         self.counters["controller_errors"][finite & ~out_ok] += 1
-        return tau, dq_des, kd, live & out_ok
+        return tau, dq_des, kd, q_des, kp, live & out_ok
 
-    def _joint_commands(self, t: np.ndarray, kin, stance: np.ndarray, prog: np.ndarray, t_sw: np.ndarray):
-        """``tau, dq_des, kd (B, 12)``: stance legs ``−J_legᵀ f`` of the MPC forces due now, swing legs
-        Cartesian PD on the swing trajectory plus the legs' nonlinear effects, joint damping toward
-        the swing's joint velocity; and the stance forces ``(B, 4, 3)`` sent (0 on swing legs)."""
+    def _joint_commands(self, t: np.ndarray, kin, stance: np.ndarray, prog: np.ndarray, t_sw: np.ndarray,
+                        joint_pos: np.ndarray):
+        """``tau, dq_des, kd, q_des, kp (B, 12)``: stance legs ``−J_legᵀ f`` of the MPC forces due now, swing
+        legs Cartesian PD on the swing trajectory plus the legs' nonlinear effects, joint damping toward
+        the swing's joint velocity (with ``robust.swing_joint_kp``: the motors' joint PD toward the swing
+        point instead of the Cartesian PD); and the stance forces ``(B, 4, 3)`` sent (0 on swing legs)."""
         cfg = self.cfg
         B = t.shape[0]
         N = cfg.mpc.horizon
@@ -344,19 +344,29 @@ class MPCController(Controller):
         Jt = np.swapaxes(J, -1, -2)
         tau_st = -(Jt @ f_now[..., None])[..., 0]
         p_d, v_d = swing_point(self.swing_start, self.footholds, prog, t_sw[:, None], cfg.swing.apex)
-        f_sw = np.asarray(cfg.swing.kp) * (p_d - kin.feet_w) + np.asarray(cfg.swing.kd) * (v_d - kin.foot_vel_w)
-        tau_sw = (Jt @ f_sw[..., None])[..., 0] + kin.nle.reshape(B, 4, 3)
         det = np.linalg.det(J)
         regular = np.abs(det) > 1e-12
         J_safe = np.where(regular[..., None, None], J, np.eye(3))
         dq_sw = np.linalg.solve(J_safe, (v_d - kin.foot_vel_base_w)[..., None])[..., 0] * regular[..., None]
+        joint_kp = cfg.robust.swing_joint_kp
         swing = ~stance[..., None]
+        q_des = np.zeros((B, 4, 3))
+        kp = np.zeros((B, 4, 3))
+        if joint_kp > 0:  # the motors' PD closes the loop on the joints' present state
+            tau_sw = kin.nle.reshape(B, 4, 3)
+            step = np.linalg.solve(J_safe, (p_d - kin.feet_w)[..., None])[..., 0] * regular[..., None]
+            q_des = np.where(swing, joint_pos.reshape(B, 4, 3) + step, 0.0)
+            kp = np.where(swing, joint_kp, 0.0) * np.ones((B, 4, 3))
+        else:
+            f_sw = np.asarray(cfg.swing.kp) * (p_d - kin.feet_w) + np.asarray(cfg.swing.kd) * (v_d - kin.foot_vel_w)
+            tau_sw = (Jt @ f_sw[..., None])[..., 0] + kin.nle.reshape(B, 4, 3)
         tau = np.where(swing, tau_sw, tau_st).reshape(B, 12)
         dq_des = np.where(swing, dq_sw, 0.0).reshape(B, 12)
         kd = np.where(swing, cfg.swing.joint_kd, 0.0) * np.ones((B, 4, 3))
         tau = np.clip(tau, -go2.TORQUE_LIMIT, go2.TORQUE_LIMIT)
         dq_des = np.clip(dq_des, -go2.VELOCITY_LIMIT, go2.VELOCITY_LIMIT)
-        return tau, dq_des, kd.reshape(B, 12), np.where(swing, 0.0, f_now)
+        return (tau, dq_des, kd.reshape(B, 12), q_des.reshape(B, 12), kp.reshape(B, 12),
+                np.where(swing, 0.0, f_now))
 
     def _solve_mpc(self, envs: np.ndarray, state: RobotState, kin, stance: np.ndarray) -> None:
         cfg = self.cfg

@@ -24,6 +24,11 @@ Each is off by default (the shipped MPC) and can be switched on alone:
   Jacobian, ``s = motor_strength`` the motors' known strength); with ``s`` ≠ 1 the commands are
   divided by ``s`` (the motors deliver ``s`` × the command: the evaluation's ``motor`` axis), with or
   without the bounds;
+* **swing tracking in the motors** (``swing_joint_kp`` > 0): a swing leg's feedback moves from the
+  Cartesian PD in the torque command, computed on the state the controller read, to the motors' own
+  joint PD (target ``q + J⁻¹ (p_d − p)``, stiffness ``swing_joint_kp``), which acts on the joints'
+  present state at every physics step. A sensing-to-actuation latency then delays only the swing's
+  target, not its feedback loop; the legs' gravity and Coriolis terms stay in the torque;
 * **friction-aware cone** (``friction_mu`` > 0): the MPC's pyramid uses this conservative μ, and the
   reference planner's acceleration, jerk and speed × yaw-rate limits shrink with it
   (:func:`robust_planner`), so that the reference asks for no more than the floor can give.
@@ -67,6 +72,9 @@ class RobustConfig:
     #: friction-aware cone: the conservative μ of the MPC's pyramid (0: ``MPCConfig.mu``), the
     #: planner's limits scaled with it
     friction_mu: float = 0.0
+    #: swing legs tracked by the motors' joint PD at this stiffness [N·m/rad] instead of the Cartesian PD
+    #: in the torque command (0: off); the damping is ``SwingConfig.joint_kd``
+    swing_joint_kp: float = 0.0
 
     def __post_init__(self):
         if not (self.latency_s >= 0 and math.isfinite(self.latency_s)):
@@ -77,6 +85,8 @@ class RobustConfig:
             raise ValueError(f"RobustConfig.reference_scale must be in (0, 1], got {self.reference_scale!r}")
         if not self.friction_mu >= 0:
             raise ValueError(f"RobustConfig.friction_mu must be >= 0, got {self.friction_mu!r}")
+        if not (self.swing_joint_kp >= 0 and math.isfinite(self.swing_joint_kp)):
+            raise ValueError(f"RobustConfig.swing_joint_kp must be finite and >= 0, got {self.swing_joint_kp!r}")
         object.__setattr__(self, "observer_max_acc", tuple(float(a) for a in self.observer_max_acc))
 
 
