@@ -19,6 +19,7 @@ The centre planner is the reference the reach planner is compared to, measured i
     python benchmarks/bench_planner.py
     python benchmarks/bench_planner.py --threshold 0.5,inf,0.5,inf --random 20
     python benchmarks/bench_planner.py --a-max 8      # what a harder-accelerating robot would allow
+    python benchmarks/bench_planner.py --a-max 8 --yaw-rate 6 --yaw-acc 20     # and a faster-turning one
 """
 from __future__ import annotations
 
@@ -60,16 +61,26 @@ def main(argv=None) -> int:
     ap.add_argument("--random", type=int, default=20, help="random 8-goal tracks, seeds 0..N-1 (default 20)")
     ap.add_argument("--a-max", type=float, default=None,
                     help="planar acceleration limit m/s² (jerk limit 6×) instead of the MPC's")
+    ap.add_argument("--yaw-rate", type=float, default=None, help="yaw rate limit rad/s instead of the MPC's")
+    ap.add_argument("--yaw-acc", type=float, default=None,
+                    help="yaw acceleration limit rad/s² (yaw jerk limit 6×) instead of the MPC's")
     args = ap.parse_args(argv)
     th = Thresholds.parse(args.threshold)
     centre_cfg = mpc_planner_config()
+    lim0 = centre_cfg.limits
     if args.a_max is not None:
-        centre_cfg = replace(centre_cfg, limits=replace(centre_cfg.limits, a_max=args.a_max, j_max=6.0 * args.a_max))
+        lim0 = replace(lim0, a_max=args.a_max, j_max=6.0 * args.a_max)
+    if args.yaw_rate is not None:
+        lim0 = replace(lim0, yaw_rate_max=args.yaw_rate)
+    if args.yaw_acc is not None:
+        lim0 = replace(lim0, yaw_acc_max=args.yaw_acc, yaw_jerk_max=6.0 * args.yaw_acc)
+    centre_cfg = replace(centre_cfg, limits=lim0)
     configs = {"centre": centre_cfg, "reach": replace(centre_cfg, reach_slack=True),
                "reach+arc": replace(centre_cfg, reach_slack=True, corner_speed_rule="lateral")}
     lim = centre_cfg.limits
     tracks = [paper_track(n) for n in PAPER_TRACKS] + [random_track(8, s) for s in range(args.random)]
-    print(f"thresholds {th.label()}; limits v_max {lim.v_max} m/s, a_max {lim.a_max} m/s²")
+    print(f"thresholds {th.label()}; limits v_max {lim.v_max} m/s, a_max {lim.a_max} m/s², yaw rate "
+          f"{lim.yaw_rate_max} rad/s, yaw acc {lim.yaw_acc_max} rad/s²")
     print(f"{'track':>14} | " + " | ".join(f"{n:>11}" for n in configs) + f" | {'bound s':>7} | ratios to the bound")
     costs: dict[str, list[float]] = {n: [] for n in configs}
     ratios: dict[str, list[float]] = {n: [] for n in configs}
