@@ -10,6 +10,13 @@
     python benchmarks/bench_mpc.py --spin         # trot straight while the body yaws: falls on 8 floors (~30 s)
     python benchmarks/bench_mpc.py --falls        # the hardest grid episodes: outcome and peak height (~50 s)
     python benchmarks/bench_mpc.py --cross-track 16   # (0.1 m, 5°) on the paper tracks, cross-track feedback on/off
+    python benchmarks/bench_mpc.py --limits --eval-episodes 8 [--variant JSON]   # what binds on the paper tracks
+
+``--limits``: the shipped MPC (and ``--variant``) on ``--eval-track`` (default the paper tracks) at
+``--eval-threshold``, ``--eval-episodes`` each (seed 0), counting how often each limit binds: stance feet whose
+first-step force is within 5 % of the friction pyramid or of ``fz_max``, MPC ticks whose reference was clipped to
+``max_pos_error`` from the robot, joints commanded at the torque limit; and the mean distance between the robot
+and its reference.
 
 ``--variant JSON``: ``MPCControllerConfig`` fields to override (``"mpc"``/``"gait"``/``"swing"``/``"planner"``:
 dicts of ``MPCConfig``/``GaitConfig``/``SwingConfig``/``PlannerConfig`` fields, the planner's ``"limits"`` a dict
@@ -78,6 +85,7 @@ from dataclasses import replace
 
 import numpy as np
 
+from smoothturn import go2
 from smoothturn.controllers.base import Commands
 from smoothturn.controllers.mpc import MPCConfig, MPCController, MPCControllerConfig, mpc_planner_config
 from smoothturn.controllers.mpc.reference import TwistReference
@@ -310,6 +318,79 @@ def bench_falls(variant: dict | None = None) -> dict:
     return {"rows": rows}
 
 
+class LimitProbe(MPCController):
+    """``MPCController`` that counts, per env, how often each of its limits binds (``--limits``): per
+    MPC tick, stance feet whose first-step force is at the friction pyramid (within 5 %) or at
+    ``fz_max``, and envs whose reference was clipped to ``max_pos_error`` from the robot; per control
+    step, joints whose command sits at the torque limit; and the robot's distance behind the reference."""
+
+    def _resize(self, B: int) -> None:
+        super()._resize(B)
+        self.stats = {k: np.zeros(B) for k in ("ticks", "stance_feet", "at_cone", "at_fz_max", "ref_clipped",
+                                               "steps", "torque_sat", "lag_sum")}
+
+    def _solve_mpc(self, envs, state, kin, stance) -> None:
+        super()._solve_mpc(envs, state, kin, stance)
+        cfg = self.cfg.mpc
+        f = self.forces[envs, 0]  # (E, 4, 3) the forces due now
+        st = stance[envs] & (f[..., 2] > 1.0)
+        mu = self.cfg.robust.friction_mu or cfg.mu
+        tang = np.abs(f[..., 0]) + np.abs(f[..., 1]) if cfg.friction_cone == "diamond" else \
+            np.maximum(np.abs(f[..., 0]), np.abs(f[..., 1]))
+        s = self.stats
+        s["ticks"][envs] += 1
+        s["stance_feet"][envs] += st.sum(1)
+        s["at_cone"][envs] += (st & (tang >= 0.95 * mu * f[..., 2])).sum(1)
+        s["at_fz_max"][envs] += (st & (f[..., 2] >= 0.95 * cfg.fz_max)).sum(1)
+        d = np.linalg.norm(self.ref_pos[envs, 1, :2] - kin.com_w[envs, :2], axis=1)
+        s["ref_clipped"][envs] += d > self.cfg.max_pos_error
+
+    def _joint_commands(self, t, kin, stance, prog, t_sw, joint_pos):
+        out = super()._joint_commands(t, kin, stance, prog, t_sw, joint_pos)
+        tau = out[0]
+        s = self.stats
+        s["steps"] += 1
+        s["torque_sat"] += (np.abs(tau) >= 0.999 * np.asarray(go2.TORQUE_LIMIT)).sum(1)
+        s["lag_sum"] += np.linalg.norm(self.ref_pos[:, 0, :2] - kin.com_w[:, :2], axis=1)
+        return out
+
+
+def bench_limits(variant: dict | None, tracks, threshold: str, episodes: int) -> dict:
+    """What binds while the shipped MPC (and ``variant``) run ``tracks`` (module docstring)."""
+    from smoothturn.eval.runner import EpisodeBatch
+    from smoothturn.task import Thresholds
+    from smoothturn.tracks import paper_track
+
+    configs = [("shipped", MPCControllerConfig())] + ([("--variant", variant_config(variant))] if variant else [])
+    th = Thresholds.parse(threshold)
+    out: dict = {}
+    print(f"{episodes} episodes per track, seed 0, {threshold}; % of stance foot-ticks at the friction pyramid / "
+          "at fz_max, % of ticks with the reference clipped, % of joint-steps at the torque limit, mean distance "
+          "robot–reference, SR / FR / mean time")
+    for label, cfg in configs:
+        for name in tracks:
+            ctrl = LimitProbe(cfg)
+            tr = paper_track(name)
+            b = EpisodeBatch(ctrl, tr, th, range(episodes), 0, tr.effective_time_limit())
+            b.run()
+            recs = b.records()
+            s = {k: float(v.sum()) for k, v in ctrl.stats.items()}
+            ok = [r["time"] for r in recs if r["outcome"] == "success"]
+            row = {"cone_pct": 100 * s["at_cone"] / max(s["stance_feet"], 1),
+                   "fz_max_pct": 100 * s["at_fz_max"] / max(s["stance_feet"], 1),
+                   "ref_clipped_pct": 100 * s["ref_clipped"] / max(s["ticks"], 1),
+                   "torque_sat_pct": 100 * s["torque_sat"] / max(12 * s["steps"], 1),
+                   "lag_m": s["lag_sum"] / max(s["steps"], 1),
+                   "sr": 100 * len(ok) / len(recs), "fr": 100 * sum(r["outcome"] == "fall" for r in recs) / len(recs),
+                   "time": float(np.mean(ok)) if ok else None}
+            out[f"{label} {name}"] = row
+            tm = "—" if row["time"] is None else f"{row['time']:.2f}"
+            print(f"  {label:10s} {name:10s} cone {row['cone_pct']:5.1f} %  fz_max {row['fz_max_pct']:4.1f} %  "
+                  f"ref clipped {row['ref_clipped_pct']:5.1f} %  torque {row['torque_sat_pct']:4.1f} %  "
+                  f"lag {row['lag_m']:.3f} m  SR {row['sr']:.0f} FR {row['fr']:.0f} time {tm}")
+    return out
+
+
 #: limit sets of ``--plan-bounds``: (label, speed, acceleration, yaw rate, yaw acceleration, speed × yaw-rate
 #: bound C, corner-speed scale); jerks are 6× the accelerations, as in the shipped planner
 PLAN_BOUND_VARIANTS = (
@@ -369,12 +450,23 @@ def main(argv=None) -> int:
                     "shipped and config variants (and --variant, if given; nothing else); see the module docstring")
     ap.add_argument("--falls", action="store_true", help="hard grid episodes with the shipped MPC and config variants "
                     "(and --variant, if given; nothing else); see the module docstring")
+    ap.add_argument("--limits", action="store_true", help="how often the friction pyramid, fz_max, the reference "
+                    "clip and the torque limits bind on --eval-track (default the paper tracks), shipped and "
+                    "--variant, --eval-episodes each (and nothing else); see the module docstring")
     ap.add_argument("--cross-track", type=int, default=0, metavar="N", help="(0.1 m, 5°) on the paper tracks with "
                     "and without cross-track feedback, N episodes per track (and nothing else); see the docstring")
     args = ap.parse_args(argv)
     out = {}
     if args.cross_track:
         out["cross_track"] = bench_cross_track(args.cross_track)
+        if args.json:
+            print(json.dumps(out))
+        return 0
+    if args.limits:
+        from smoothturn.tracks import PAPER_TRACKS
+
+        out["limits"] = bench_limits(json.loads(args.variant) if args.variant is not None else None,
+                                     args.eval_track or PAPER_TRACKS, args.eval_threshold, args.eval_episodes)
         if args.json:
             print(json.dumps(out))
         return 0

@@ -7,7 +7,8 @@ Rows: the shipped MPC (``off``), each switch alone (``delay``: ``latency_s`` 0.0
 MPC solved every 10 ms; ``observer``; ``mass``: the mass estimate from the foot forces; ``torque``: torque-aware
 bounds and commands ÷ s with the motor strength s told: the cell's ``motor`` level, else 1; ``friction``: the
 cone's μ 0.22, 0.55 × the worst floor at 0.4 × friction, and the planner's limits with it; ``joint-swing``: swing
-legs tracked by the motors' joint PD, 20 N·m/rad, with ``--method`` only, alone or with ``delay``), and combined
+legs tracked by the motors' joint PD, 20 N·m/rad (``joint-swing-40``: 40), with ``--method`` only, alone or with
+``delay``), and combined
 (``all-but-friction``: all but the friction cone; ``all``: the five, only with ``--method all``; ``mass+bounds``:
 the mass estimate and the torque bounds at nominal strength, nothing told, only with ``--method mass+bounds``).
 Columns: the
@@ -50,12 +51,12 @@ SWING_JOINT_KP = 20.0
 
 
 def _config(delay=False, observer=False, mass=False, torque=False, friction=False, axis="none",
-            joint_swing=False) -> MPCControllerConfig:
+            joint_swing=0.0) -> MPCControllerConfig:
     """The shipped ``MPCControllerConfig`` with the named switches on, for a cell of ``axis`` (the torque
     switch is told the motor strength: the cell's ``motor`` level, else 1)."""
     rc = RobustConfig(**(DELAY if delay else {}), observer=observer, mass_estimate=mass, torque_bounds=torque,
                       motor_strength=_motor(axis) if torque else 1.0, friction_mu=FRICTION_MU if friction else 0.0,
-                      swing_joint_kp=SWING_JOINT_KP if joint_swing else 0.0)
+                      swing_joint_kp=joint_swing)
     return MPCControllerConfig(robust=rc, mpc_every=DELAY_MPC_EVERY if delay else MPCControllerConfig.mpc_every)
 
 
@@ -67,8 +68,9 @@ METHODS = {
     "mass": lambda axis: _config(mass=True),
     "torque": lambda axis: _config(torque=True, axis=axis),
     "friction": lambda axis: _config(friction=True),
-    "joint-swing": lambda axis: _config(joint_swing=True),
-    "joint-swing+delay": lambda axis: _config(joint_swing=True, delay=True),
+    "joint-swing": lambda axis: _config(joint_swing=SWING_JOINT_KP),
+    "joint-swing-40": lambda axis: _config(joint_swing=2 * SWING_JOINT_KP),
+    "joint-swing+delay": lambda axis: _config(joint_swing=SWING_JOINT_KP, delay=True),
     "all-but-friction": lambda axis: _config(delay=True, observer=True, mass=True, torque=True, axis=axis),
     "all": lambda axis: _config(True, True, True, True, True, axis),
     #: the switches that cost no unperturbed speed, as defaults would run: nothing told
@@ -77,7 +79,7 @@ METHODS = {
 #: the axes each switch alone is measured on (besides the unperturbed column) without ``--full``
 TARGETS = {"delay": ("latency=20",), "observer": ("payload=5", "motor=0.8", "push=1.5"), "mass": ("payload=5",),
            "torque": ("motor=0.8",), "friction": ("friction=0.4",), "joint-swing": ("latency=20",),
-           "joint-swing+delay": ("latency=20",)}
+           "joint-swing-40": ("latency=20",), "joint-swing+delay": ("latency=20",)}
 #: the rows of the default table (``all``, the friction cone everywhere, only with ``--method all``)
 DEFAULT_METHODS = ("off", "delay", "observer", "mass", "torque", "friction", "all-but-friction")
 
