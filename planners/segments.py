@@ -162,7 +162,8 @@ def plan_segment(pos, vel, acc, goal_xy, yaw_target, v1_w, config: PlannerConfig
     # The target fits its box by construction except when the start velocity needs a wider
     # cross-track share than the target; then scale it down, keeping its direction.
     scale = min([1.0, *(v_box[j] / abs(v1_uv[j]) for j in range(2) if abs(v1_uv[j]) > 1e-12)])
-    v1_uv = v1_uv * scale
+    # clipped too: the scaled component can land one rounding step past its bound, which ruckig rejects
+    v1_uv = np.clip(v1_uv * scale, -v_box[:2], v_box[:2])
     nd = 2 if independent else 3
     inp = InputParameter(nd)
     inp.current_position = [*(rot.T @ pos[:2]), pos[2]][:nd]
