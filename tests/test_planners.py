@@ -322,9 +322,9 @@ def test_a_pass_velocity_scaled_onto_its_box_is_not_rejected_by_rounding():
     cfg = replace(cfg, limits=replace(cfg.limits, a_max=8.0, j_max=48.0))
     pos = np.array([-5.198550494715159, 3.209624174988678, -4.949874185917894])
     vel = np.array([2.7964940159045804, 0.9530152215712294, 0.0])
-    traj, _, _, duration, v_used = plan_segment(pos, vel, np.zeros(3), np.array([-2.198005248881675, 0.6359631396819858]),
-                                                -6.738731787676315, np.array([2.1419658318377732, -1.8372307526487108]),
-                                                cfg)
+    goal_xy, pass_vel = np.array([-2.198005248881675, 0.6359631396819858]), np.array([2.1419658318377732,
+                                                                                     -1.8372307526487108])
+    _, _, _, duration, v_used = plan_segment(pos, vel, np.zeros(3), goal_xy, -6.738731787676315, pass_vel, cfg)
     assert duration > 0 and np.linalg.norm(v_used) <= cfg.limits.v_max * (1 + 1e-9)
 
 
