@@ -394,21 +394,12 @@ def train(task: str, out_dir: str | Path, num_envs: int = 1024, iterations: int 
     if torch_threads:
         torch.set_num_threads(torch_threads)
     ckpt_path = out / "checkpoint.pt"
-    ckpt = parent = None
+    ckpt = None
     init_path = None if init is None else Path(init)
-    if init_path is not None:
-        if resume:
-            raise ValueError("--init starts a new run from another run's checkpoint and --resume continues this "
-                             "one; give one of them (a run started with --init resumes with --resume alone)")
-        if not init_path.is_file():
-            raise FileNotFoundError(f"--init: no checkpoint at {init_path}")
-        parent = torch.load(init_path, weights_only=False)
-        if not isinstance(parent, dict) or "actor_state_dict" not in parent or "iter" not in parent:
-            raise ValueError(f"--init: {init_path} is not a checkpoint of smoothturn train (checkpoint.pt or "
-                             "model_N.pt)")
-        if parent.get("obs_version", obs_mod.OBS_VERSION) != obs_mod.OBS_VERSION:
-            raise ValueError(f"--init: {init_path} has observation version {parent.get('obs_version')}, this version "
-                             f"reads {obs_mod.OBS_VERSION}")
+    if init_path is not None and resume:
+        raise ValueError("--init starts a new run from another run's checkpoint and --resume continues this "
+                         "one; give one of them (a run started with --init resumes with --resume alone)")
+    parent = None if init_path is None else _read_init(init_path)
     if resume:
         if not ckpt_path.exists():
             raise FileNotFoundError(f"--resume: no checkpoint at {ckpt_path}")
@@ -457,6 +448,20 @@ def train(task: str, out_dir: str | Path, num_envs: int = 1024, iterations: int 
                                          **({"init": runner.init_info} if runner.init_info else {})})
     plot_curve(out)
     return summary
+
+
+def _read_init(path: Path) -> dict:
+    """The checkpoint ``--init`` starts from, checked to be one of ``smoothturn train``'s and of this
+    observation version."""
+    if not path.is_file():
+        raise FileNotFoundError(f"--init: no checkpoint at {path}")
+    parent = torch.load(path, weights_only=False)
+    if not isinstance(parent, dict) or "actor_state_dict" not in parent or "iter" not in parent:
+        raise ValueError(f"--init: {path} is not a checkpoint of smoothturn train (checkpoint.pt or model_N.pt)")
+    if parent.get("obs_version", obs_mod.OBS_VERSION) != obs_mod.OBS_VERSION:
+        raise ValueError(f"--init: {path} has observation version {parent.get('obs_version')}, this version "
+                         f"reads {obs_mod.OBS_VERSION}")
+    return parent
 
 
 def _stop_on_signals(runner: TrainingRunner) -> dict:
