@@ -1,4 +1,4 @@
-"""Learned policies as controllers: ``smoothturn`` and ``baseline`` (batched, TorchScript).
+"""Learned policies as controllers: ``smoothturn``, ``baseline`` and ``smoothturn-robust`` (batched, TorchScript).
 
 A policy directory holds ``policy.pt`` (TorchScript: observation → action, normalizer inside) and
 ``policy.json`` (:class:`smoothturn.policy_meta.PolicyMeta`, written by ``smoothturn train``:
@@ -98,9 +98,9 @@ class PolicyController(Controller):
         return obs_mod.action_command(a)
 
 
-def _factory(name: str):
+def _factory(name: str, folder: str | None = None):
     def make(arg: str | None = None) -> PolicyController:
-        path = Path(arg) if arg else ASSETS / name
+        path = Path(arg) if arg else ASSETS / (folder or name)
         return PolicyController(path, name=name if not arg else f"{name}:{arg}")
     return make
 
@@ -109,3 +109,7 @@ def _factory(name: str):
 # (smoothturn.eval.default_controllers), never a comparison without it.
 for _name in ("smoothturn", "baseline"):
     register(_name, _factory(_name), default=True, takes_arg=True)
+# Trained under latency, weak motors, payloads, pushes and slippery floors (docs/results.md,
+# "Robustness"); slower on a nominal robot, so not in the default comparison. Its folder is a
+# package name (underscore) in a wheel.
+register("smoothturn-robust", _factory("smoothturn-robust", "smoothturn_robust"), takes_arg=True)
