@@ -28,7 +28,8 @@ from bench_train import time_iterations  # noqa: E402 - the benchmark folder is 
 
 #: lever name -> changes to the config dict (``env``, ``ppo``, ``train`` tables as in a TOML config) and
 #: to the run's threads / torch settings (``threads``: physics, torch; ``torch``: matmul precision,
-#: fused Adam, ``torch.compile`` mode).
+#: fused Adam, ``torch.compile`` mode, ``log_mirror_loss``: rsl-rl's logging-only mirror-loss forward
+#: pass, which the training runner skips).
 LEVERS: dict[str, dict] = {
     "ppo epochs 2": {"ppo": {"num_learning_epochs": 2}},
     "ppo epochs 5": {"ppo": {"num_learning_epochs": 5}},
@@ -41,6 +42,8 @@ LEVERS: dict[str, dict] = {
     "hidden 512,256,128": {"ppo": {"hidden_dims": [512, 256, 128]}},
     "hidden 128,64,32": {"ppo": {"hidden_dims": [128, 64, 32]}},
     "no symmetry augmentation": {"ppo": {"symmetry": False}},
+    "symmetry as mirror loss": {"ppo": {"mirror_loss_coeff": 1.0}},
+    "rsl-rl's logged mirror loss": {"torch": {"log_mirror_loss": True}},
     "physics threads +1": {"threads": {"physics": 1}},
     "torch threads +1": {"threads": {"torch": 1}},
     "float32 matmul precision medium": {"torch": {"matmul_precision": "medium"}},
@@ -80,6 +83,8 @@ def measure(cfg: dict, change: dict, threads: int, torch_threads: int, iteration
         old = runner.alg.optimizer
         runner.alg.optimizer = torch.optim.Adam([p for g in old.param_groups for p in g["params"]],
                                                 lr=old.param_groups[0]["lr"], fused=True)
+    if tweaks.get("log_mirror_loss"):
+        del runner.alg.symmetry.compute_loss  # back to rsl-rl's method (TrainingRunner skips it)
     if tweaks.get("compile"):
         runner.alg.compile(tweaks["compile"])
     time_iterations(env, runner, 1)  # warm-up: first-call allocations (and the compilation)

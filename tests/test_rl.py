@@ -464,12 +464,28 @@ def test_mirror_augmentation_doubles_batches_and_is_an_involution():
 
 
 @pytest.mark.slow
-def test_training_with_mirror_augmentation_runs(tmp_path):
-    """rsl-rl's symmetry_cfg with our mirror function trains (PPOConfig.symmetry)."""
-    s = train("smoothturn", tmp_path / "sym", num_envs=8, iterations=1, nthread=1, print_fn=lambda s: None,
-              ppo=PPOConfig(num_steps_per_env=4, num_learning_epochs=1, num_mini_batches=1, hidden_dims=(32, 32),
-                            symmetry=True))
-    assert s["iterations"] == 1
+def test_mirror_augmentation_trains_the_same_weights_without_the_logged_mirror_loss(tmp_path, monkeypatch):
+    """Skipping rsl-rl's logging-only mirror-loss forward pass leaves the trained weights bit-identical;
+    the mirror-loss mode (``mirror_loss_coeff``) trains on the un-augmented batch, so its weights differ."""
+    from smoothturn.rl import train as train_mod
+
+    ppo = PPOConfig(num_steps_per_env=4, num_learning_epochs=2, num_mini_batches=2, hidden_dims=(32, 32),
+                    symmetry=True)
+
+    def weights(name, cfg):
+        s = train("smoothturn", tmp_path / name, num_envs=8, iterations=2, nthread=1, torch_threads=1,
+                  print_fn=lambda s: None, ppo=cfg)
+        assert s["iterations"] == 2
+        return torch.load(tmp_path / name / "checkpoint.pt", weights_only=False)["actor_state_dict"]
+
+    skipped = weights("skip", ppo)
+    monkeypatch.setattr(train_mod, "_skip_logged_mirror_loss", lambda alg: None)
+    logged = weights("log", ppo)
+    assert skipped.keys() == logged.keys()
+    for k in skipped:
+        assert torch.equal(skipped[k], logged[k]), k
+    mirror = weights("loss", replace(ppo, mirror_loss_coeff=1.0))
+    assert any(not torch.equal(skipped[k], mirror[k]) for k in skipped)
 
 
 @pytest.mark.slow

@@ -63,6 +63,9 @@ class PPOConfig:
     #: Left-right mirror data augmentation in every PPO mini-batch (rsl-rl's ``symmetry_cfg``;
     #: :mod:`smoothturn.rl.symmetry`)
     symmetry: bool = False
+    #: With ``symmetry``: > 0 learns the mirror symmetry as rsl-rl's mirror loss on the actor, at this
+    #: weight, instead of augmenting the batch (the update then sees the rollout's samples only)
+    mirror_loss_coeff: float = 0.0
 
     @classmethod
     def from_dict(cls, d: dict, base: PPOConfig | None = None) -> PPOConfig:
@@ -86,7 +89,9 @@ class PPOConfig:
                           "gamma": self.gamma, "lam": self.lam, "value_loss_coef": self.value_loss_coef,
                           "entropy_coef": self.entropy_coef, "learning_rate": self.learning_rate,
                           "schedule": "adaptive", "desired_kl": self.desired_kl, "max_grad_norm": self.max_grad_norm,
-                          "symmetry_cfg": ({"use_data_augmentation": True, "use_mirror_loss": False,
+                          "symmetry_cfg": ({"use_data_augmentation": self.mirror_loss_coeff <= 0.0,
+                                            "use_mirror_loss": self.mirror_loss_coeff > 0.0,
+                                            "mirror_loss_coeff": self.mirror_loss_coeff,
                                             "data_augmentation_func": "smoothturn.rl.symmetry:mirror_augmentation"}
                                            if self.symmetry else None)},
             "actor": {**model, "distribution_cfg": {"class_name": "GaussianDistribution", "init_std": self.init_std}},
@@ -137,6 +142,7 @@ class TrainingRunner(OnPolicyRunner):
     def __init__(self, env: NavEnv, ppo: PPOConfig, out_dir: Path, print_fn=print,
                  max_minutes: float | None = None, probe: ProbeConfig | None = None):
         super().__init__(env, ppo.to_rsl_rl(), log_dir=str(out_dir), device="cpu")
+        _skip_logged_mirror_loss(self.alg)
         self.out_dir = Path(out_dir)
         self.probe = probe if probe is not None and probe.enabled else None
         self._next_probe_s: float | None = None  #: run wall time [s] of the next probe (set by open_csv)
@@ -261,6 +267,15 @@ class TrainingRunner(OnPolicyRunner):
                  f"{self.probe.seed}, time s / falls): {times} [{cols['probe_s']:.0f} s]")
         return cols
 
+
+
+def _skip_logged_mirror_loss(alg) -> None:
+    """With mirror augmentation and no mirror loss, rsl-rl's PPO still runs the actor once more on the
+    augmented mini-batch to log the mirror loss, a forward pass that no gradient uses (about 15 % of
+    the update on 2 CPU threads). Skip it: the update's arithmetic, and so the weights, are unchanged."""
+    sym = getattr(alg, "symmetry", None)
+    if sym is not None and sym.use_data_augmentation and not sym.use_mirror_loss:
+        sym.compute_loss = lambda actor, batch, original_batch_size: torch.zeros(())
 
 
 def make_runner(env: NavEnv, ppo: PPOConfig, out_dir: Path, print_fn=print, max_minutes: float | None = None,
