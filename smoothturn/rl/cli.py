@@ -53,6 +53,17 @@ def add_cli(sub) -> None:
     e.add_argument("--out", metavar="DIR", default=None, help="with --checkpoint: where to write the policy")
     e.set_defaults(func=_export_cli)
 
+    c = sub.add_parser("curves", help="compare training runs by their track probes (time to target)",
+                       description="Read each RUN's progress.csv (a `smoothturn train --out` folder or a shipped "
+                                   "policy folder) and print, per run, when its probe first reached the target time "
+                                   "on each of the paper's tracks with no fall (wall minutes and samples), and plot "
+                                   "the tracks' probe times against wall minutes, one line per run.")
+    c.add_argument("runs", nargs="+", metavar="RUN", help="run folders, e.g. runs/lever/ref runs/lever/epochs2")
+    c.add_argument("--target", default="paper", metavar="T1,T2,T3,T4",
+                   help="target times [s] on 60cw, 90ccw, 120zigzag, 150zigzag (default: the paper's SmoothTurn)")
+    c.add_argument("--out", default=None, metavar="PNG", help="write the plot here (default: no plot)")
+    c.set_defaults(func=_curves_cli)
+
 
 def read_config(path: str, _seen: tuple = ()) -> dict:
     """A training config file (TOML by suffix ``.toml``, else JSON) as a dict with only the keys
@@ -152,6 +163,26 @@ def _cli(args) -> int:
         raise UserError(str(exc)) from None
     print(f"done: {summary['iterations']} iterations, {summary['samples'] / 1e6:.2f} M samples, "
           f"{summary['wall_time_s'] / 60:.1f} min; exported {out}/policy.pt and policy.onnx")
+    return 0
+
+
+def _curves_cli(args) -> int:
+    from smoothturn.errors import UserError
+    from smoothturn.rl.curves import compare_runs, format_table
+    from smoothturn.rl.probe import PAPER_TIMES_S
+
+    if args.target == "paper":
+        targets = PAPER_TIMES_S
+    else:
+        try:
+            targets = tuple(float(x) for x in args.target.split(","))
+        except ValueError:
+            raise UserError(f"--target {args.target!r}: expected 'paper' or four times in seconds, e.g. "
+                            "4.0,4.3,4.6,4.7") from None
+    summaries = compare_runs(args.runs, args.out, targets)
+    print(format_table(summaries, targets), end="")
+    if args.out:
+        print(f"wrote {args.out}")
     return 0
 
 

@@ -36,9 +36,10 @@ from rsl_rl.runners import OnPolicyRunner
 from smoothturn import obs as obs_mod
 from smoothturn.fileio import atomic_path
 from smoothturn.policy_meta import PolicyMeta
+from smoothturn.rl.curves import plot_curve
 from smoothturn.rl.env import EnvConfig, NavEnv
 from smoothturn.rl.export import export_onnx
-from smoothturn.rl.probe import PAPER_TIMES_S, PROBE_FIELDS, ProbeConfig, run_probe
+from smoothturn.rl.probe import PROBE_FIELDS, ProbeConfig, run_probe
 from smoothturn.tracks import PAPER_TRACKS
 
 
@@ -340,53 +341,6 @@ def truncate_progress(csv_path: Path, last_iteration: int) -> None:
         w = csv.DictWriter(f, fieldnames=PROGRESS_FIELDS, restval="", extrasaction="ignore")
         w.writeheader()
         w.writerows(keep[k] for k in sorted(keep))
-
-
-def plot_curve(out_dir: Path) -> Path | None:
-    """``training_curve.png``: reward, goal success, curriculum and falls against samples, and the track
-    probe's times and fall rates (:mod:`smoothturn.rl.probe`) against wall minutes, beside the paper's times."""
-    path = out_dir / "progress.csv"
-    if not path.exists():
-        return None
-    import matplotlib
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    rows = list(csv.DictReader(path.open()))
-    if not rows:
-        return None
-
-    def col(key: str) -> np.ndarray:
-        return np.array([float(r[key]) if r.get(key) not in (None, "", "nan") else np.nan for r in rows])
-
-    x = col("samples") / 1e6
-    fig, axes = plt.subplots(2, 3, figsize=(14, 6))
-    for ax, key, label in zip(axes.flat[[0, 1, 3, 4]], ("mean_reward", "goal_success", "curriculum_c", "fall_rate"),
-                              ("mean episode reward", "goal success rate", "curriculum c", "fall rate"), strict=True):
-        ax.plot(x, col(key))
-        ax.set_title(label)
-        ax.set_xlabel("samples [M]")
-        ax.grid(alpha=0.3)
-    minutes = col("wall_time") / 60
-    ax_t, ax_f = axes[0, 2], axes[1, 2]
-    for k, track in enumerate(PAPER_TRACKS):
-        t = col(f"time_{track}")
-        has = np.isfinite(col(f"fr_{track}"))
-        line, = ax_t.plot(minutes[has], t[has], "o-", ms=3, label=track)
-        ax_t.axhline(PAPER_TIMES_S[k], color=line.get_color(), ls="--", lw=0.8)
-        ax_f.plot(minutes[has], col(f"fr_{track}")[has] * 100, "o-", ms=3, label=track)
-    ax_t.set_title("probe: track time (dashed: the paper's policy)")
-    ax_t.set_ylabel("mean time of successes [s]")
-    ax_f.set_title("probe: fall rate [%]")
-    for ax in (ax_t, ax_f):
-        ax.set_xlabel("wall time [min]")
-        ax.grid(alpha=0.3)
-        ax.legend(fontsize=7)
-    fig.tight_layout()
-    out = out_dir / "training_curve.png"
-    fig.savefig(out, dpi=100)
-    plt.close(fig)
-    return out
 
 
 def train(task: str, out_dir: str | Path, num_envs: int = 1024, iterations: int = 1000, seed: int = 0,
