@@ -104,7 +104,7 @@ def compare_runs(run_dirs: list[str | Path], out_png: str | Path | None = None,
         matplotlib.use("Agg")
         import matplotlib.pyplot as plt
 
-        fig, axes = plt.subplots(1, len(PAPER_TRACKS), figsize=(4 * len(PAPER_TRACKS), 3.6), sharey=True)
+        fig, axes = plt.subplots(1, len(PAPER_TRACKS), figsize=(4 * len(PAPER_TRACKS), 3.6), sharex=True, sharey=True)
         for k, (ax, track) in enumerate(zip(axes, PAPER_TRACKS, strict=True)):
             for name, rows in data:
                 has = np.isfinite(_col(rows, f"fr_{track}"))
