@@ -73,7 +73,7 @@ def summarize(name: str, rows: list[dict[str, str]], targets: tuple[float, ...] 
     rate = _col(rows, "samples_per_s")
     return RunSummary(name, round(float(minutes[-1]), 1), int(samples[-1]),
                       float(np.nanmedian(rate)) if np.isfinite(rate).any() else math.nan,
-                      tuple(last_t), tuple(last_f), tuple(first(m) for m in ok), first(ok.all(axis=0)))
+                      tuple(last_t), tuple(last_f), tuple(first(m) for m in ok), first(np.asarray(ok.all(axis=0))))
 
 
 def format_table(summaries: list[RunSummary], targets: tuple[float, ...]) -> str:

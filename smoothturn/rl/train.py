@@ -273,7 +273,8 @@ class TrainingRunner(OnPolicyRunner):
 def _skip_logged_mirror_loss(alg) -> None:
     """With mirror augmentation and no mirror loss, rsl-rl's PPO still runs the actor once more on the
     augmented mini-batch to log the mirror loss, a forward pass that no gradient uses (skipping it gives
-    10 % more samples/s on 2 CPU threads, ``benchmarks/bench_levers.py``). Skip it: the update's arithmetic, and so the weights, are unchanged."""
+    10 % more samples/s on 2 CPU threads, ``benchmarks/bench_levers.py``). Skip it: the update's
+    arithmetic, and so the weights, are unchanged."""
     sym = getattr(alg, "symmetry", None)
     if sym is not None and sym.use_data_augmentation and not sym.use_mirror_loss:
         sym.compute_loss = lambda actor, batch, original_batch_size: torch.zeros(())
