@@ -463,6 +463,15 @@ def test_mirror_augmentation_doubles_batches_and_is_an_involution():
     torch.testing.assert_close(a4[4:], acts)
 
 
+def test_mirror_loss_needs_symmetry_and_a_non_negative_weight():
+    with pytest.raises(ValueError, match="needs symmetry"):
+        PPOConfig(mirror_loss_coeff=1.0)
+    with pytest.raises(ValueError, match=">= 0"):
+        PPOConfig(symmetry=True, mirror_loss_coeff=-1.0)
+    cfg = PPOConfig(symmetry=True, mirror_loss_coeff=0.5).to_rsl_rl()["algorithm"]["symmetry_cfg"]
+    assert cfg["use_mirror_loss"] and not cfg["use_data_augmentation"] and cfg["mirror_loss_coeff"] == 0.5
+
+
 @pytest.mark.slow
 def test_mirror_augmentation_trains_the_same_weights_without_the_logged_mirror_loss(tmp_path, monkeypatch):
     """Skipping rsl-rl's logging-only mirror-loss forward pass leaves the trained weights bit-identical;

@@ -68,6 +68,12 @@ class PPOConfig:
     #: weight, instead of augmenting the batch (the update then sees the rollout's samples only)
     mirror_loss_coeff: float = 0.0
 
+    def __post_init__(self):
+        if not self.mirror_loss_coeff >= 0.0:
+            raise ValueError(f"PPOConfig.mirror_loss_coeff must be >= 0, got {self.mirror_loss_coeff!r}")
+        if self.mirror_loss_coeff > 0.0 and not self.symmetry:
+            raise ValueError("PPOConfig.mirror_loss_coeff > 0 needs symmetry = true (it is the mirror symmetry's loss)")
+
     @classmethod
     def from_dict(cls, d: dict, base: PPOConfig | None = None) -> PPOConfig:
         """``base`` (default: the defaults) with the fields in ``d``; unknown keys are an error."""
@@ -267,7 +273,6 @@ class TrainingRunner(OnPolicyRunner):
         print_fn(f"probe at {self.wall_time() / 60:.1f} min ({self.probe.episodes} episodes, seed "
                  f"{self.probe.seed}, time s / falls): {times} [{cols['probe_s']:.0f} s]")
         return cols
-
 
 
 def _skip_logged_mirror_loss(alg) -> None:
