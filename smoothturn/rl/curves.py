@@ -58,11 +58,11 @@ def summarize(name: str, rows: list[dict[str, str]], targets: tuple[float, ...] 
     minutes, samples = _col(rows, "wall_time") / 60.0, _col(rows, "samples")
     probed = np.isfinite(_col(rows, f"fr_{PAPER_TRACKS[0]}"))
     ok = np.zeros((len(PAPER_TRACKS), len(rows)), dtype=bool)
+    idx = np.flatnonzero(probed)
     last_t, last_f = [], []
     for k, track in enumerate(PAPER_TRACKS):
         t, fr = _col(rows, f"time_{track}"), _col(rows, f"fr_{track}")
         ok[k] = probed & np.isfinite(t) & (t <= targets[k]) & (fr == 0)
-        idx = np.flatnonzero(probed)
         last_t.append(float(t[idx[-1]]) if idx.size else math.nan)
         last_f.append(float(fr[idx[-1]]) if idx.size else math.nan)
 
