@@ -497,6 +497,17 @@ def test_mirror_augmentation_trains_the_same_weights_without_the_logged_mirror_l
     assert any(not torch.equal(skipped[k], mirror[k]) for k in skipped)
 
 
+def test_max_minutes_stops_before_the_budget_would_be_passed():
+    """--max-minutes stops a sitting when one more iteration as long as the last would end past it,
+    so a run with a 60-min budget records at most 60 min."""
+    from smoothturn.rl.train import budget_spent
+
+    assert not budget_spent(57.0, 2.5 / 60, 60.0)
+    assert not budget_spent(57.5, 2.5, 60.0)  # the next iteration ends on the budget
+    assert budget_spent(59.97, 2.5 / 60, 60.0)  # it would end at 60.01 min
+    assert budget_spent(60.5, 0.0, 60.0)
+
+
 @pytest.mark.slow
 def test_sigterm_stops_training_after_the_iteration_and_keeps_it(tmp_path):
     """`kill` (SIGTERM) ends a run like --max-minutes: it saves, exports, exits 0 and resumes."""
@@ -606,9 +617,11 @@ def test_config_base_lays_a_candidate_over_the_shipped_config(tmp_path):
     assert d["ppo"] == {**shipped["ppo"], "num_learning_epochs": 2}
     assert d["train"] == {**shipped["train"], "seed": 3}
     assert d["env"]["sampler"] == shipped["env"]["sampler"] and d["task"] == shipped["task"]
-    # the shipped candidates are one change each from the config they ran beside (the shipped one
-    # before episodes ended at the last goal)
-    before = {**shipped, "env": {**shipped["env"], "end_on_success": False}}
+    # the shipped candidates are one change each from the config they ran beside (the recipe before the
+    # KL target was raised, configs/candidates/smoothturn_kl01.toml, before episodes ended at the last goal)
+    kl01 = read_config(str(configs / "candidates" / "smoothturn_kl01.toml"))
+    assert kl01 == {**shipped, "ppo": {**shipped["ppo"], "desired_kl": 0.01}}
+    before = {**kl01, "env": {**kl01["env"], "end_on_success": False}}
     for name, section, key, value in [("epochs2", "ppo", "num_learning_epochs", 2),
                                       ("minibatch8", "ppo", "num_mini_batches", 8)]:
         c = read_config(str(configs / "candidates" / f"smoothturn_{name}.toml"))

@@ -26,7 +26,9 @@ def add_cli(sub) -> None:
                         "a fresh optimizer), e.g. assets/policies/smoothturn/checkpoint.pt; policy.json records it")
     p.add_argument("--save-every", type=int, default=None, metavar="ITERATIONS",
                    help="iterations between checkpoints (rsl-rl's save_interval; default 50)")
-    p.add_argument("--max-minutes", type=float, default=None, help="stop (and export) after this wall time")
+    p.add_argument("--max-minutes", type=float, default=None,
+                   help="stop (and export) this sitting before its wall time passes MINUTES: when one more "
+                        "iteration as long as the last would end past it")
     p.add_argument("--threads", type=int, default=0, help="physics threads (0 = all cores)")
     p.add_argument("--torch-threads", type=int, default=None)
     p.add_argument("--thresholds", default=None, metavar="XY,YAW_DEG,XY_STOP,YAW_STOP_DEG",

@@ -115,6 +115,12 @@ PROGRESS_FIELDS = ["iteration", "samples", "wall_time", "samples_per_s", "mean_r
                    "goal_success", "fall_rate", "curriculum_c", "physics_s", "env_s", "update_s", *PROBE_FIELDS]
 
 
+def budget_spent(run_minutes: float, iteration_minutes: float, max_minutes: float) -> bool:
+    """Whether a sitting with a ``max_minutes`` budget stops now: when one more iteration as long as the
+    last would end past the budget, so the run's recorded wall time stays within it."""
+    return run_minutes + iteration_minutes > max_minutes
+
+
 def _wrap_logger(logger, runner: TrainingRunner, print_fn, max_minutes: float | None) -> None:
     """Extend rsl-rl's ``Logger`` instance in place: its ``log`` (TensorBoard scalars) still runs,
     its multi-line console block is replaced by the runner's one progress line and CSV row."""
@@ -132,7 +138,8 @@ def _wrap_logger(logger, runner: TrainingRunner, print_fn, max_minutes: float | 
                   rnd_weight, **kw)
         runner.after_iteration(it, collect_time, learn_time, {k: float(np.mean(v)) for k, v in extras.items()},
                                action_std, print_fn)
-        if max_minutes is not None and runner.run_minutes() > max_minutes:
+        if max_minutes is not None and budget_spent(runner.run_minutes(), (collect_time + learn_time) / 60,
+                                                    max_minutes):
             print_fn(f"stopping: --max-minutes {max_minutes} reached")
             raise StopTraining
         if runner.stop_signal is not None:
