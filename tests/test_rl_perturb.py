@@ -117,3 +117,21 @@ def test_training_env_under_perturbations_keeps_the_episodes_goals_and_runs():
         obs, rew, done, _ = e1.step(torch.zeros(8, 12))
         assert torch.isfinite(obs["policy"]).all() and torch.isfinite(rew).all()
     assert EnvConfig.from_dict(pert.to_dict()) == pert
+
+
+def test_probability_leaves_that_fraction_of_episodes_nominal_and_keeps_the_stream_at_one():
+    sim = Simulation(400, SimConfig(nthread=1), Randomization(), seed=0)
+    kw = dict(latency_ms=(5.0, 20.0), motor_strength=(0.8, 0.9), push_max=1.5)
+    full = Perturber(TrainingPerturbation(**kw), sim, seed=0, control_dt=0.02)
+    part = Perturber(TrainingPerturbation(**kw, probability=0.25), sim, seed=0, control_dt=0.02)
+    full.reset(np.arange(400))
+    part.reset(np.arange(400))
+    nominal = part.strength == 1.0
+    # nominal means all three off together; the rest keep the draws of the fully perturbed stream
+    np.testing.assert_array_equal(nominal, (part.obs_delay + part.cmd_delay) == 0)
+    np.testing.assert_array_equal(nominal, np.isinf(part.next_push))
+    assert 0.65 < nominal.mean() < 0.85
+    np.testing.assert_array_equal(part.strength[~nominal], full.strength[~nominal])
+    np.testing.assert_array_equal(part.next_push[~nominal], full.next_push[~nominal])
+    with pytest.raises(ValueError, match="probability"):
+        TrainingPerturbation(probability=0.0)

@@ -1,4 +1,5 @@
-"""The shipped ``smoothturn-robust``: trained past every stress level, and it holds one of them."""
+"""The shipped ``smoothturn-robust``: a fine-tune of ``smoothturn`` under weak motors and pushes, and it holds
+a payload the shipped policy falls under."""
 import json
 
 import pytest
@@ -7,26 +8,25 @@ from smoothturn.controllers import make
 from smoothturn.controllers.policy import ASSETS
 from smoothturn.eval import evaluate
 from smoothturn.eval.stress import ROBUSTNESS_PRESET
-from smoothturn.sim import Randomization
 
 ROBUST = ASSETS / "smoothturn_robust"
 
 
-def test_robust_policy_was_trained_past_every_stress_level():
+def test_robust_policy_was_trained_past_the_motor_and_push_levels_from_the_shipped_policy():
     env = json.loads((ROBUST / "config.json").read_text())["env"]
     level = dict(ROBUSTNESS_PRESET)
-    assert env["perturb"]["latency_ms"][1] >= level["latency"]
-    assert env["perturb"]["motor_strength"][0] <= level["motor"]
-    assert env["perturb"]["push_max"] >= level["push"]
-    assert env["randomization"]["added_mass"][1] >= level["payload"]
-    # the friction axis scales the evaluation's μ range; training reaches below its lowest μ
-    assert env["randomization"]["friction"][0] <= level["friction"] * Randomization.evaluation().friction[0]
-    # a fine-tune of the SmoothTurn policy shipped before today's (the 123-min run, 73.3 M samples): its
-    # parent is recorded, and the observation layout is the shipped policy's
+    assert env["perturb"]["motor_strength"][0] <= level["motor"] < env["perturb"]["motor_strength"][1]
+    assert env["perturb"]["push_max"] > level["push"]
+    # what it was not trained under: the shipped recipe's payload and friction ranges, no latency
+    shipped_env = json.loads((ASSETS / "smoothturn" / "config.json").read_text())["env"]
+    assert env["perturb"]["latency_ms"] == [0.0, 0.0]
+    assert env["randomization"] == shipped_env["randomization"] == {**env["randomization"],
+                                                                    "friction": [0.4, 1.25], "added_mass": [-1.0, 1.5]}
+    # a fine-tune of today's shipped SmoothTurn policy: its parent is recorded, the observation layout is its
     meta = json.loads((ROBUST / "policy.json").read_text())
     shipped = json.loads((ASSETS / "smoothturn" / "policy.json").read_text())
     assert meta["init"]["checkpoint"] == "assets/policies/smoothturn/checkpoint.pt"
-    assert meta["init"]["samples"] == 73334784 and meta["init"]["samples"] != shipped["samples"]
+    assert (meta["init"]["samples"], meta["init"]["iterations"]) == (shipped["samples"], shipped["iterations"])
     assert meta["obs_layout"] == shipped["obs_layout"]
     assert make("smoothturn-robust").path == ROBUST
 

@@ -11,6 +11,8 @@ They act as the evaluation's stress axes do (:mod:`smoothturn.eval.perturb`), at
 * ``motor_strength``: torque limits and the delivered torque (``kp``, ``kd`` and ``tau``) × s.
 * ``push_max``: every U(``push_interval``) s, the trunk's horizontal velocity gets U(0, push_max)
   m/s in a random direction.
+* ``probability``: the fraction of episodes that get these at all; the others run the nominal robot
+  (no latency, full strength, no pushes), so that the nominal robot stays in the training data.
 
 The draws come from a generator of their own (``SeedSequence([seed, 1])``), so switching them on
 leaves the goals, start states and randomization of every episode as they were.
@@ -32,6 +34,7 @@ class TrainingPerturbation:
     motor_strength: tuple[float, float] = (1.0, 1.0)  #: × torque limits and delivered torque
     push_max: float = 0.0  #: largest push [m/s]
     push_interval: tuple[float, float] = (1.0, 2.0)  #: seconds between pushes (the first too)
+    probability: float = 1.0  #: fraction of episodes perturbed; the rest nominal
 
     def __post_init__(self):
         for name in ("latency_ms", "motor_strength", "push_interval"):
@@ -41,6 +44,8 @@ class TrainingPerturbation:
         if self.motor_strength[0] <= 0.0 or self.push_interval[0] <= 0.0 or not 0.0 <= self.push_max < np.inf:
             raise ValueError(f"TrainingPerturbation: motor strength and push interval must be > 0 and "
                              f"push_max >= 0: {self}")
+        if not 0.0 < self.probability <= 1.0:
+            raise ValueError(f"TrainingPerturbation.probability must be in (0, 1], got {self.probability!r}")
 
     @property
     def active(self) -> bool:
@@ -68,11 +73,16 @@ class Perturber:
     def reset(self, ids: np.ndarray) -> None:
         c, n = self.cfg, ids.size
         steps = np.round(self.rng.uniform(*c.latency_ms, n) / 1000.0 / self.sim.config.dt).astype(int)
+        strength = self.rng.uniform(*c.motor_strength, n)
+        push = self.rng.uniform(*c.push_interval, n) if c.push_max > 0 else np.full(n, np.inf)
+        if c.probability < 1.0:  # an extra draw only then: probability 1 keeps the stream as it was
+            nominal = self.rng.uniform(0.0, 1.0, n) >= c.probability
+            steps[nominal], strength[nominal], push[nominal] = 0, 1.0, np.inf
         self.obs_delay[ids], self.cmd_delay[ids] = steps // 2, steps - steps // 2
-        self.strength[ids] = self.rng.uniform(*c.motor_strength, n)
+        self.strength[ids] = strength
         self.sim.set_motor_strength(ids, self.strength[ids])
         self.time[ids] = 0.0
-        self.next_push[ids] = self.rng.uniform(*c.push_interval, n) if c.push_max > 0 else np.inf
+        self.next_push[ids] = push
 
     def command(self, cmd: MotorCommand) -> MotorCommand:
         """``cmd`` as weak motors deliver it."""
