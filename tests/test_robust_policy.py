@@ -1,6 +1,7 @@
 """The shipped ``smoothturn-robust``: a fine-tune of ``smoothturn`` under weak motors and pushes, and it holds
 a payload the shipped policy falls under."""
 import json
+from pathlib import Path
 
 import pytest
 
@@ -8,6 +9,7 @@ from smoothturn.controllers import make
 from smoothturn.controllers.policy import ASSETS
 from smoothturn.eval import evaluate
 from smoothturn.eval.stress import ROBUSTNESS_PRESET
+from smoothturn.rl.cli import read_config
 
 ROBUST = ASSETS / "smoothturn_robust"
 
@@ -29,6 +31,9 @@ def test_robust_policy_was_trained_past_the_motor_and_push_levels_from_the_shipp
     assert (meta["init"]["samples"], meta["init"]["iterations"]) == (shipped["samples"], shipped["iterations"])
     assert meta["obs_layout"] == shipped["obs_layout"]
     assert make("smoothturn-robust").path == ROBUST
+    # its recipe file gives the ranges it was trained with
+    recipe = read_config(str(Path(__file__).resolve().parents[1] / "configs" / "smoothturn_robust.toml"))
+    assert recipe["env"]["perturb"] and all(env["perturb"][k] == v for k, v in recipe["env"]["perturb"].items())
 
 
 @pytest.mark.slow
