@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import re
 import subprocess
 import sys
 from pathlib import Path
@@ -40,6 +41,11 @@ FACTORS: dict[str, dict] = {
     "pushes <= 1.75 m/s": {"env": {"perturb": {"push_max": 1.75}}},
     "friction 0.24-1.25": {"env": {"randomization": {"friction": [0.24, 1.25]}}},
 }
+
+
+def run_dir(out: Path, name: str) -> Path:
+    """The factor's own run folder (by name, so that a rerun with other ``--factor`` reuses only its own)."""
+    return out / re.sub(r"[^A-Za-z0-9.]+", "_", name).strip("_")
 
 
 def fine_tune(name: str, change: dict, run: Path, iterations: int, threads: int) -> Path:
@@ -74,8 +80,8 @@ def main(argv=None) -> None:
     names = ["none"] + [f for f in (args.factor or FACTORS) if f != "none"]
     out = Path(args.out)
     labels = {"shipped": "smoothturn"}
-    for i, name in enumerate(names):
-        run = fine_tune(name, FACTORS[name], out / f"factor_{i}", args.iterations, args.threads)
+    for name in names:
+        run = fine_tune(name, FACTORS[name], run_dir(out, name), args.iterations, args.threads)
         labels[name] = f"smoothturn:{run}"
     doc, _ = robustness(out / "robustness", controllers=list(labels.values()), tracks=list(TRACKS),
                         thresholds=[SETTING], episodes=64, seed=7, jobs=args.jobs, plots=False, progress=False)
@@ -89,9 +95,8 @@ def main(argv=None) -> None:
         s = summary(doc, label)
         times = []
         for t in TRACKS:
-            fr, tm = s[("none", t)]
-            r = ref[("none", t)][1]
-            times.append("—" if tm is None else f"{tm:.2f} ({tm / r:.3f})" if r else f"{tm:.2f}")
+            tm, r = s[("none", t)][1], ref[("none", t)][1]
+            times.append("—" if tm is None or r is None else f"{tm:.2f} ({tm / r:.3f})")
         frs = [" / ".join(f"{100 * s[(a, t)][0]:.0f}" for t in TRACKS) for a in axes]
         print(f"| {name} | " + " | ".join(times) + " | " + " | ".join(frs) + " |")
 
