@@ -4,13 +4,14 @@
     python benchmarks/bench_mpc_robust.py --episodes 8 --method off --method delay --axis latency=20
 
 Rows: the shipped MPC (``off``), each switch alone (``delay``: ``latency_s`` 0.02, the reference × 0.83 and the
-MPC solved every 10 ms; ``observer``; ``mass``: the mass estimate from the foot forces; ``torque``: torque-aware
+MPC solved every 10 ms; ``observer``; ``mass``: the mass estimate from the foot forces; ``strength``: the
+motor-strength estimate from the foot forces; ``torque``: torque-aware
 bounds and commands ÷ s with the motor strength s told: the cell's ``motor`` level, else 1; ``friction``: the
 cone's μ 0.22, 0.55 × the worst floor at 0.4 × friction, and the planner's limits with it; ``joint-swing``: swing
 legs tracked by the motors' joint PD, 20 N·m/rad (``joint-swing-40``: 40), with ``--method`` only, alone or with
 ``delay``), and combined
-(``all-but-friction``: all but the friction cone; ``all``: the five, only with ``--method all``; ``mass+bounds``:
-the mass estimate and the torque bounds at nominal strength, nothing told, only with ``--method mass+bounds``).
+(``all-but-friction``: all but the friction cone; ``all``: the five, only with ``--method all``; ``mpc-robust``:
+the mass and motor-strength estimates and the torque bounds, nothing told, only with ``--method mpc-robust``).
 Columns: the
 unperturbed evaluation and each stress level of issue #37 (latency 20 ms, motors 0.8 ×, payload 5 kg,
 push 1.5 m/s, friction 0.4 ×), on 90ccw and 150zigzag at (0.2 m, 30°)(0.5 m, 60°), seed 7: FR / SR [%] and
@@ -51,11 +52,12 @@ SWING_JOINT_KP = 20.0
 
 
 def _config(delay=False, observer=False, mass=False, torque=False, friction=False, axis="none",
-            joint_swing=0.0) -> MPCControllerConfig:
+            joint_swing=0.0, strength=False, told=True) -> MPCControllerConfig:
     """The shipped ``MPCControllerConfig`` with the named switches on, for a cell of ``axis`` (the torque
     switch is told the motor strength: the cell's ``motor`` level, else 1)."""
     rc = RobustConfig(**(DELAY if delay else {}), observer=observer, mass_estimate=mass, torque_bounds=torque,
-                      motor_strength=_motor(axis) if torque else 1.0, friction_mu=FRICTION_MU if friction else 0.0,
+                      motor_strength=_motor(axis) if torque and told else 1.0, strength_estimate=strength,
+                      friction_mu=FRICTION_MU if friction else 0.0,
                       swing_joint_kp=joint_swing)
     return MPCControllerConfig(robust=rc, mpc_every=DELAY_MPC_EVERY if delay else MPCControllerConfig.mpc_every)
 
@@ -73,12 +75,13 @@ METHODS = {
     "joint-swing+delay": lambda axis: _config(joint_swing=SWING_JOINT_KP, delay=True),
     "all-but-friction": lambda axis: _config(delay=True, observer=True, mass=True, torque=True, axis=axis),
     "all": lambda axis: _config(True, True, True, True, True, axis),
-    #: the switches that cost no unperturbed speed, as defaults would run: nothing told
-    "mass+bounds": lambda axis: _config(mass=True, torque=True),
+    "strength": lambda axis: _config(strength=True),
+    #: ``mpc-robust``: the switches that cost no unperturbed speed, nothing told
+    "mpc-robust": lambda axis: _config(mass=True, torque=True, strength=True, told=False),
 }
 #: the axes each switch alone is measured on (besides the unperturbed column) without ``--full``
 TARGETS = {"delay": ("latency=20",), "observer": ("payload=5", "motor=0.8", "push=1.5"), "mass": ("payload=5",),
-           "torque": ("motor=0.8",), "friction": ("friction=0.4",), "joint-swing": ("latency=20",),
+           "torque": ("motor=0.8",), "strength": ("motor=0.8",), "friction": ("friction=0.4",), "joint-swing": ("latency=20",),
            "joint-swing-40": ("latency=20",), "joint-swing+delay": ("latency=20",)}
 #: the rows of the default table (``all``, the friction cone everywhere, only with ``--method all``)
 DEFAULT_METHODS = ("off", "delay", "observer", "mass", "torque", "friction", "all-but-friction")

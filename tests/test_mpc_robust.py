@@ -12,6 +12,7 @@ from smoothturn.controllers.mpc.robust import (
     DisturbanceObserver,
     MassEstimator,
     RobustConfig,
+    StrengthEstimator,
     predict_state,
     torque_rows,
 )
@@ -180,6 +181,51 @@ def test_mass_estimator_weighs_a_bouncing_robot():
     np.testing.assert_allclose(est.scale, [1.3, MassEstimator.SCALE_RANGE[1]], rtol=0.02)
 
 
+def test_strength_estimator_reads_the_delivered_fraction():
+    """Feet that push with 0.8 × (and 1.5 ×, past the range) the sent force while the sent force swings over a
+    trot: the estimate converges to 0.8 (and the range's top); steps where a foot touches with no force sent
+    are left out, and an env with nothing read keeps its estimate."""
+    est = StrengthEstimator(0.1)
+    est.resize(3)
+    for k in range(300):
+        t = k * 0.005
+        pair = (k // 20) % 2 == 0  # diagonal pairs in turn
+        sent = np.where(np.array([pair, not pair, not pair, pair]), 75.0 + 20 * np.sin(40 * t), 0.0)
+        sent = np.tile(sent, (3, 1))
+        sent[2] = 0.0  # nothing sent: nothing read
+        measured = np.array([0.8, 1.5, 1.0])[:, None] * sent
+        if k % 20 < 5:  # the touch-down: a foot in contact that was sent no force, a step that is not read
+            measured[0, ~(sent[0] > 0)] = 30.0
+            measured[0, sent[0] > 0] = 500.0
+        est.update(np.full(3, t), sent, measured)
+    np.testing.assert_allclose(est.scale[:2], [0.8, StrengthEstimator.SCALE_RANGE[1]], rtol=1e-3)
+    assert est.scale[2] == 1.0
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("strength", [0.8, 1.0])
+def test_strength_estimate_finds_weak_motors_in_a_stand(strength):
+    """Motors delivering ``strength`` × the command (the evaluation's ``motor`` axis), standing 1 s: the
+    online estimate (read while the robot trots in place) is within 5 % of it, and the base stands as high
+    as with nominal motors (2 mm)."""
+    heights = {}
+    for s, est in ((1.0, False), (strength, True)):
+        sim = Simulation(1, SimConfig(dt=0.005, decimation=1, nthread=1), Randomization.evaluation(), seed=0)
+        sim.set_motor_strength(0, s)
+        st = sim.reset()
+        c = MPCController(MPCControllerConfig(robust=RobustConfig(strength_estimate=est)))
+        cm = goal_commands((0.0, 0.0, 0.0))
+        c.reset(None, cm, st)
+        h = []
+        for _ in range(200):
+            cmd = c.act(st, cm)
+            st = sim.step(replace(cmd, kp=cmd.kp * s, kd=cmd.kd * s, tau=cmd.tau * s))
+            h.append(st.base_pos_w[0, 2])
+        heights[est] = float(np.mean(h[-40:]))
+    assert c.strength.scale[0] == pytest.approx(strength, rel=0.05)
+    assert heights[True] == pytest.approx(heights[False], abs=0.002)
+
+
 def _stand(added: float, observer: bool, mass: bool = False):
     """A 1.5-s stand with ``added`` kg on the trunk: the controller and the mean height of the last 0.3 s."""
     sim = Simulation(1, SimConfig(dt=0.005, decimation=1, nthread=1),
@@ -224,8 +270,9 @@ def test_switches_change_the_fingerprint_and_off_keeps_it(ctrl):
     """Each switch is part of the controller's identity (cached cells differ); all off is the shipped MPC's."""
     prints = {MPCController(MPCControllerConfig(robust=rc)).fingerprint()
               for rc in (RobustConfig(latency_s=0.02), RobustConfig(observer=True),
-                         RobustConfig(torque_bounds=True), RobustConfig(friction_mu=0.3))}
-    assert len(prints) == 4 and ctrl.fingerprint() not in prints
+                         RobustConfig(torque_bounds=True), RobustConfig(friction_mu=0.3),
+                         RobustConfig(strength_estimate=True))}
+    assert len(prints) == 5 and ctrl.fingerprint() not in prints
     assert MPCController(MPCControllerConfig(robust=RobustConfig())).fingerprint() == ctrl.fingerprint()
     with pytest.raises(ValueError, match="latency_s"):
         RobustConfig(latency_s=-0.01)

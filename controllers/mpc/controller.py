@@ -59,6 +59,7 @@ from .robust import (
     DisturbanceObserver,
     MassEstimator,
     RobustConfig,
+    StrengthEstimator,
     predict_state,
     robust_planner,
     srb_accelerations,
@@ -119,6 +120,7 @@ class MPCController(Controller):
         self.mpc = BatchedConvexMPC(self.mass, self.inertia_b, mpc_cfg, threads=cfg.qp_threads, backend=cfg.qp_backend)
         self.observer = DisturbanceObserver(rob.observer_time_constant, rob.observer_max_acc) if rob.observer else None
         self.weigher = MassEstimator(self.mass, rob.mass_time_constant) if rob.mass_estimate else None
+        self.strength = StrengthEstimator(rob.strength_time_constant) if rob.strength_estimate else None
         self.gait = GaitScheduler(cfg.gait)
         self._shared_planner = planner
         self.planners: list = []
@@ -143,7 +145,8 @@ class MPCController(Controller):
         self.ref_hold = np.zeros((B, 3))
         self.counters = {k: np.zeros(B, dtype=int) for k in _COUNTERS}
         self.planners = [self._shared_planner] * B
-        for est in (self.observer, self.weigher):
+        self.sent_fz = np.zeros((B, 4))  # the stance forces' z sent on the last step, after ÷ strength [N]
+        for est in (self.observer, self.weigher, self.strength):
             if est is not None:
                 est.resize(B)
 
@@ -168,7 +171,8 @@ class MPCController(Controller):
         self.holding[ids] = False
         for k in self.counters:
             self.counters[k][ids] = 0
-        for est in (self.observer, self.weigher):
+        self.sent_fz[ids] = 0.0
+        for est in (self.observer, self.weigher, self.strength):
             if est is not None:
                 est.reset(ids)
         for counter in (self.mpc.fail_count, self.mpc.fallback_shift_count, self.mpc.fallback_static_count,
@@ -234,6 +238,7 @@ class MPCController(Controller):
                 tau, dq_des, kd, q, kp, ok = self._act(state, commands)
         except Exception:  # noqa: BLE001 — a bug must not kill the evaluation: stand everywhere
             self.counters["controller_errors"] += 1
+            self.sent_fz[:] = 0.0
             return MotorCommand.pd(np.tile(go2.DEFAULT_JOINT_POS, (B, 1)), STAND_KP, STAND_KD)
         stand = ~ok
         if stand.any():
@@ -242,10 +247,17 @@ class MPCController(Controller):
             kd[stand] = STAND_KD
             dq_des[stand] = 0.0
             tau[stand] = 0.0
-        s = self.cfg.robust.motor_strength
-        if s != 1.0:  # the motors deliver s × the command
-            kp, kd, tau = kp / s, kd / s, np.clip(tau / s, -go2.TORQUE_LIMIT, go2.TORQUE_LIMIT)
+        s = self.motor_strength()
+        self.sent_fz = np.where(stand[:, None], 0.0, self.sent_fz / s[:, None])
+        if (s != 1.0).any():  # the motors deliver s × the command
+            k = s[:, None]
+            kp, kd, tau = kp / k, kd / k, np.clip(tau / k, -go2.TORQUE_LIMIT, go2.TORQUE_LIMIT)
         return MotorCommand(q=q, dq=dq_des, kp=kp, kd=kd, tau=tau)
+
+    def motor_strength(self) -> np.ndarray:
+        """``(B,)`` the strength the commands are divided by: ``robust.motor_strength`` × the online estimate."""
+        s = np.full(self.num_envs, self.cfg.robust.motor_strength)
+        return s if self.strength is None else s * self.strength.scale
 
     def _reference(self, envs: np.ndarray, state: RobotState, commands: Commands | None) -> None:
         """Fill ``ref_pos``/``ref_vel (B, N+1, 3)`` of ``envs`` at t, t + dt, …, t + N dt from their planners."""
@@ -277,6 +289,8 @@ class MPCController(Controller):
             self.weigher.update(t, state.foot_force, state.base_lin_vel_w[:, 2])
         kin = self.kin.compute(state.base_pos_w, state.base_quat_w, state.base_lin_vel_b, state.base_ang_vel_b,
                                state.joint_pos, state.joint_vel)
+        if self.strength is not None:
+            self.strength.update(t, self.sent_fz, state.foot_force)
         finite = (np.isfinite(state.base_pos_w).all(1) & np.isfinite(state.base_quat_w).all(1)
                   & np.isfinite(state.base_lin_vel_b).all(1) & np.isfinite(state.base_ang_vel_b).all(1)
                   & np.isfinite(state.joint_pos).all(1) & np.isfinite(state.joint_vel).all(1))
@@ -321,6 +335,11 @@ class MPCController(Controller):
             self._solve_mpc(envs, state, kin, stance)
         self.calls += 1
         tau, dq_des, kd, q_des, kp, f_sent = self._joint_commands(t, kin, stance, prog, t_sw, state.joint_pos)
+        # divided by the strength in act(); the estimate reads slow gaits past the touch-down's impact only
+        # (a foot in contact that was sent no force makes StrengthEstimator skip the step)
+        slow = state.planar_speed < cfg.robust.strength_max_speed
+        settled = self.gait.standing[:, None] | (self.gait.phase() > 0.3 * cfg.gait.duty)
+        self.sent_fz = np.where(stance & settled & slow[:, None], f_sent[..., 2], 0.0)
         if self.observer is not None:
             lever = kin.feet_w - kin.com_w[:, None]
             k = 1.0 if self.weigher is None else self.weigher.scale[:, None, None]
@@ -412,8 +431,8 @@ class MPCController(Controller):
         k = np.ones(E) if self.weigher is None else self.weigher.scale[envs]  # forces planned for the model's mass
         torque = None
         if rob.torque_bounds:
-            A, b = torque_rows(kin.jac_w[envs], rob.motor_strength)
-            torque = (A, b / k[:, None, None])
+            A, b = torque_rows(kin.jac_w[envs], 1.0)
+            torque = (A, b * (self.motor_strength()[envs] / k)[:, None, None])
         forces, _ = self.mpc.solve(x0, xref, r, yaw_ref, contacts, envs, disturbance=disturbance, torque=torque)
         if self.weigher is not None:
             forces = forces * k[:, None, None, None]

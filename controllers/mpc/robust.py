@@ -24,6 +24,10 @@ Each is off by default (the shipped MPC) and can be switched on alone:
   Jacobian, ``s = motor_strength`` the motors' known strength); with ``s`` ≠ 1 the commands are
   divided by ``s`` (the motors deliver ``s`` × the command: the evaluation's ``motor`` axis), with or
   without the bounds;
+* **motor-strength estimate** (``strength_estimate``): :class:`StrengthEstimator` compares the feet's
+  measured normal forces with the stance forces sent (the motors deliver ``s`` × the command, so the
+  ratio of the two, low-passed, is ``s``); the commands are divided by the estimate and the torque
+  bounds use it, as if ``s`` were told;
 * **swing tracking in the motors** (``swing_joint_kp`` > 0): a swing leg's feedback moves from the
   Cartesian PD in the torque command, computed on the state the controller read, to the motors' own
   joint PD (target ``q + J⁻¹ (p_d − p)``, stiffness ``swing_joint_kp``), which acts on the joints'
@@ -69,6 +73,12 @@ class RobustConfig:
     #: the motors' strength s the controller knows (the ``motor`` axis scales the delivered torque and
     #: PD gains): commands divided by s, and the torque bounds ``s τ_max``
     motor_strength: float = 1.0
+    #: online estimate of the motors' strength from the feet's force sensors (:class:`StrengthEstimator`),
+    #: on top of ``motor_strength``
+    strength_estimate: bool = False
+    strength_time_constant: float = 0.3  #: its low-pass time constant [s]
+    #: it reads only while the robot is slower than this [m/s] (a fast trot's leg dynamics bias the ratio)
+    strength_max_speed: float = 1.0
     #: friction-aware cone: the conservative μ of the MPC's pyramid (0: ``MPCConfig.mu``), the
     #: planner's limits scaled with it
     friction_mu: float = 0.0
@@ -207,6 +217,58 @@ class MassEstimator:
         self.force += gain * (foot_force.sum(1) - self.force)
         self.accel += gain * (a - self.accel)
         self.last_vz, self.last_time = vz.copy(), time.copy()
+        self.primed[:] = True
+
+
+class StrengthEstimator:
+    """The motors' strength ``s`` of B robots: the feet's measured normal forces over the stance forces sent.
+
+    The motors deliver ``s`` × the commanded torque, so a stance leg commanded ``−J_legᵀ f`` pushes the
+    ground with about ``s f``. :meth:`update` every control step with the vertical forces that were sent
+    on the last step ``f_z (B, 4)`` (after the division by the strength then in use; the controller sends
+    0 for feet in their touch-down's impact, the first 30 % of a stance, and for a robot faster than
+    ``RobustConfig.strength_max_speed``, whose leg dynamics bias the ratio) and the normal forces
+    measured now; it reads only steps where the feet in contact are exactly the feet sent a force, and
+    low-passes both sums (time constant ``tau``). ``scale (B,)``: their ratio, clipped to ``SCALE_RANGE``; 1 until the
+    commanded force has built up.
+    """
+
+    SCALE_RANGE = (0.5, 1.25)
+    #: the low-passed commanded force [N] below which the ratio is not trusted (the robot is not standing)
+    MIN_FORCE = 20.0
+
+    def __init__(self, tau: float):
+        self.tau = float(tau)
+        self.resize(1)
+
+    def resize(self, B: int) -> None:
+        self.sent = np.zeros(B)  # low-passed Σ f_z sent [N]
+        self.measured = np.zeros(B)  # low-passed Σ F_z measured on the same feet [N]
+        self.last_time = np.zeros(B)
+        self.primed = np.zeros(B, dtype=bool)
+
+    def reset(self, ids) -> None:
+        self.sent[ids] = 0.0
+        self.measured[ids] = 0.0
+        self.primed[ids] = False
+
+    @property
+    def scale(self) -> np.ndarray:
+        ratio = self.measured / np.maximum(self.sent, 1e-9)
+        return np.where(self.sent > self.MIN_FORCE, np.clip(ratio, *self.SCALE_RANGE), 1.0)
+
+    def update(self, time: np.ndarray, sent_fz: np.ndarray, foot_force: np.ndarray) -> None:
+        dt = time - self.last_time
+        ready = self.primed & (dt > 1e-9)
+        gain = np.where(ready, np.minimum(dt / self.tau, 1.0), 0.0)
+        both = (sent_fz > 0) & (foot_force > 0)
+        # read only when the feet on the ground are exactly those sent a force: a commanded foot in the air
+        # (or an uncommanded one touching) shifts the load onto (off) the others
+        agree = ((sent_fz > 0) == (foot_force > 0)).all(1) & both.any(1)
+        gain = np.where(agree, gain, 0.0)
+        self.sent += gain * (np.where(both, sent_fz, 0.0).sum(1) - self.sent)
+        self.measured += gain * (np.where(both, foot_force, 0.0).sum(1) - self.measured)
+        self.last_time = time.copy()
         self.primed[:] = True
 
 
