@@ -12,6 +12,7 @@ from smoothturn.controllers.mpc.robust import (
     DisturbanceObserver,
     MassEstimator,
     RobustConfig,
+    SlipDetector,
     StrengthEstimator,
     predict_state,
     torque_rows,
@@ -101,6 +102,63 @@ def test_torque_bounds_hold_in_the_qp(ctrl):
     assert ok.mean() >= 0.75, solver.last_status
     assert (tau(forces) <= limit + 0.05).all()
     assert (np.abs(forces[..., :2]).sum(-1) <= ctrl.cfg.mpc.mu * forces[..., 2] + 1e-2).all()  # the cone still holds
+
+
+def test_per_env_mu_holds_in_the_qp_and_the_fallback(ctrl):
+    """Random demanding QPs solved with a μ per env: every env's forces are within its own diamond (and the
+    low-μ envs' tangential forces shrink), a failed QP's fallback too; μ = MPCConfig.mu for all gives the
+    forces of no μ given."""
+    N = ctrl.cfg.mpc.horizon
+    rng = np.random.default_rng(2)
+    x0, xref, r, yaw, contacts = random_problems(rng, 8, N)
+    xref[:, 9:11] *= 3.0
+    mu = np.array([0.55, 0.22] * 4)
+    solver = BatchedConvexMPC(ctrl.mass, ctrl.inertia_b, ctrl.cfg.mpc)
+    solver.resize(8)
+    nominal, _ = solver.solve(x0, xref, r, yaw, contacts)
+    solver.reset()
+    same, _ = solver.solve(x0, xref, r, yaw, contacts, mu=np.full(8, ctrl.cfg.mpc.mu))
+    np.testing.assert_array_equal(same, nominal)
+    solver.reset()
+    forces, ok = solver.solve(x0, xref, r, yaw, contacts, mu=mu)
+    assert ok.mean() >= 0.75, solver.last_status
+    l1 = np.abs(forces[..., :2]).sum(-1)
+    assert (l1 <= mu[:, None, None] * forces[..., 2] + 1e-2).all()
+    assert (np.abs(nominal[..., :2]).sum(-1) > 0.22 * nominal[..., 2] + 1.0)[1::2].any()  # the low μ binds
+    x0[0, 3] = np.nan  # a failed QP: its fallback is projected into its own cone
+    solver.reset()
+    forces, ok = solver.solve(x0[:2], xref[:2], r[:2], yaw[:2], contacts[:2], np.arange(2), mu=[0.22, 0.55])
+    assert not ok[0]
+    assert (np.abs(forces[0, ..., :2]).sum(-1) <= 0.22 * forces[0, ..., 2] + 1e-9).all()
+
+
+def test_slip_detector_lowers_mu_while_feet_slide():
+    """Settled stance feet gripping (0.3 m/s), then sliding (2 m/s) for 0.3 s, then gripping again. Env 0 slides
+    at a force ratio of 0.25 (a slippery floor): μ climbs from the cautious start to the nominal while no slide
+    was seen, falls to the floor's bound (μ_min here) within 0.1 s of the slide, and recovers at the slow
+    rate after it. Env 1 slides at the ratio 0.5 (a push's recovery): μ falls only to 0.8 × 0.5. Env 2's
+    feet are never settled: no slide is seen and μ climbs to the nominal."""
+    cfg = RobustConfig(friction_estimate=True)
+    det = SlipDetector(0.55, cfg)
+    det.resize(3)
+    det.reset([0, 1, 2])
+    ratio = np.array([0.25, 0.5, 0.5])[:, None] * np.ones((3, 4))
+    settled = np.array([[True, False, False, True]] * 2 + [[False] * 4])
+    mu = []
+    for k in range(600):  # 3 s at 200 Hz
+        t = k * 0.005
+        speed = np.full((3, 4), 2.0 if 1.0 <= t < 1.3 else 0.3)
+        det.update(np.full(3, t), speed, settled, ratio)
+        mu.append(det.mu.copy())
+    mu = np.array(mu)
+    assert mu[0, 0] == pytest.approx(cfg.friction_mu_start)
+    assert mu[199, 0] == pytest.approx(0.55)  # climbed at the probe rate: 0.25 in 0.625 s
+    assert mu[200 + 20, 0] == pytest.approx(cfg.friction_mu_min)  # within 0.1 s of the slide
+    assert mu[200:300, 1].min() == pytest.approx(cfg.friction_slip_margin * 0.5)
+    after = mu[259:, 0]
+    assert after[-1] == pytest.approx(cfg.friction_mu_min + cfg.friction_recover_rate * (len(after) - 1) * 0.005,
+                                      abs=0.01)
+    assert mu[-1, 2] == pytest.approx(0.55) and not det.slid[2] and det.slid[:2].all()
 
 
 def test_fallback_forces_are_scaled_into_the_torque_bounds(ctrl):
@@ -271,8 +329,8 @@ def test_switches_change_the_fingerprint_and_off_keeps_it(ctrl):
     prints = {MPCController(MPCControllerConfig(robust=rc)).fingerprint()
               for rc in (RobustConfig(latency_s=0.02), RobustConfig(observer=True),
                          RobustConfig(torque_bounds=True), RobustConfig(friction_mu=0.3),
-                         RobustConfig(strength_estimate=True))}
-    assert len(prints) == 5 and ctrl.fingerprint() not in prints
+                         RobustConfig(strength_estimate=True), RobustConfig(friction_estimate=True))}
+    assert len(prints) == 6 and ctrl.fingerprint() not in prints
     assert MPCController(MPCControllerConfig(robust=RobustConfig())).fingerprint() == ctrl.fingerprint()
     with pytest.raises(ValueError, match="latency_s"):
         RobustConfig(latency_s=-0.01)
@@ -322,3 +380,16 @@ def test_joint_swing_puts_the_swing_feedback_in_the_motors_pd():
         st = sim.step(cmd)
         assert not st.fallen.any()
     assert checked > 100 and st.base_pos_w[0, 0] > 1.0
+
+
+def test_mpc_robust_runs_the_switches_that_need_nothing_told():
+    """``mpc-robust``: the mass, motor-strength and friction estimates and the torque bounds at nominal strength,
+    the MPC every 10 ms; no latency, strength or μ told; its own identity (cache key) apart from ``mpc``'s."""
+    from smoothturn.controllers.base import make
+
+    c = make("mpc-robust")
+    rc = c.cfg.robust
+    assert rc.mass_estimate and rc.strength_estimate and rc.friction_estimate and rc.torque_bounds
+    assert (rc.latency_s, rc.motor_strength, rc.friction_mu, rc.reference_scale) == (0.0, 1.0, 0.0, 1.0)
+    assert c.cfg.mpc_every == 2 and c.fingerprint() != make("mpc").fingerprint()
+    assert c.strength is not None and c.slip is not None and c.weigher is not None

@@ -21,10 +21,11 @@ from .swing import SwingConfig, raibert_foothold, swing_point
 
 register("mpc", MPCController, default=True)
 register("mpc-stop", lambda: MPCController(stop_and_go=True), default=True)
-# The switches of :class:`RobustConfig` that cost no unperturbed speed and need nothing told (online mass
-# and motor-strength estimates, torque-limit-aware force bounds); not in the default comparison.
-register("mpc-robust", lambda: MPCController(MPCControllerConfig(robust=RobustConfig(
-    mass_estimate=True, strength_estimate=True, torque_bounds=True))))
+# The switches of :class:`RobustConfig` that need nothing told (online mass, motor-strength and friction
+# estimates, torque-limit-aware force bounds), the MPC solved every 10 ms (a push is answered sooner); not
+# in the default comparison.
+register("mpc-robust", lambda: MPCController(MPCControllerConfig(mpc_every=2, robust=RobustConfig(
+    mass_estimate=True, strength_estimate=True, friction_estimate=True, torque_bounds=True))))
 
 __all__ = ["BatchedConvexMPC", "GaitConfig", "GaitScheduler", "LegKinematics", "MPCConfig", "MPCController",
            "MPCControllerConfig", "RobustConfig", "SwingConfig", "build_qp_function", "condense_batch",

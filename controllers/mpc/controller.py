@@ -59,6 +59,7 @@ from .robust import (
     DisturbanceObserver,
     MassEstimator,
     RobustConfig,
+    SlipDetector,
     StrengthEstimator,
     predict_state,
     robust_planner,
@@ -121,6 +122,7 @@ class MPCController(Controller):
         self.observer = DisturbanceObserver(rob.observer_time_constant, rob.observer_max_acc) if rob.observer else None
         self.weigher = MassEstimator(self.mass, rob.mass_time_constant) if rob.mass_estimate else None
         self.strength = StrengthEstimator(rob.strength_time_constant) if rob.strength_estimate else None
+        self.slip = SlipDetector(mpc_cfg.mu, rob) if rob.friction_estimate else None
         self.gait = GaitScheduler(cfg.gait)
         self._shared_planner = planner
         self.planners: list = []
@@ -146,7 +148,8 @@ class MPCController(Controller):
         self.counters = {k: np.zeros(B, dtype=int) for k in _COUNTERS}
         self.planners = [self._shared_planner] * B
         self.sent_fz = np.zeros((B, 4))  # the stance forces' z sent on the last step, after ÷ strength [N]
-        for est in (self.observer, self.weigher, self.strength):
+        self.sent_ratio = np.zeros((B, 4))  # their (|f_x| + |f_y|) / f_z
+        for est in (self.observer, self.weigher, self.strength, self.slip):
             if est is not None:
                 est.resize(B)
 
@@ -172,7 +175,8 @@ class MPCController(Controller):
         for k in self.counters:
             self.counters[k][ids] = 0
         self.sent_fz[ids] = 0.0
-        for est in (self.observer, self.weigher, self.strength):
+        self.sent_ratio[ids] = 0.0
+        for est in (self.observer, self.weigher, self.strength, self.slip):
             if est is not None:
                 est.reset(ids)
         for counter in (self.mpc.fail_count, self.mpc.fallback_shift_count, self.mpc.fallback_static_count,
@@ -312,6 +316,10 @@ class MPCController(Controller):
             self.gait.set_speed(speed, envs)
         self.gait.advance(t)
         stance = self.gait.stance()
+        if self.slip is not None:  # settled stance: past the touch-down, before the lift-off, loaded
+            ph = self.gait.phase() / cfg.gait.duty
+            settled = stance & ~self.gait.standing[:, None] & (ph > 0.3) & (ph < 0.9) & (state.foot_force > 20.0)
+            self.slip.update(t, np.hypot(kin.foot_vel_w[..., 0], kin.foot_vel_w[..., 1]), settled, self.sent_ratio)
 
         # lift-off bookkeeping, then footholds of swinging legs (every call)
         lift = self.was_stance & ~stance
@@ -338,8 +346,9 @@ class MPCController(Controller):
         # divided by the strength in act(); the estimate reads slow gaits past the touch-down's impact only
         # (a foot in contact that was sent no force makes StrengthEstimator skip the step)
         slow = state.planar_speed < cfg.robust.strength_max_speed
-        settled = self.gait.standing[:, None] | (self.gait.phase() > 0.3 * cfg.gait.duty)
-        self.sent_fz = np.where(stance & settled & slow[:, None], f_sent[..., 2], 0.0)
+        past_impact = self.gait.standing[:, None] | (self.gait.phase() > 0.3 * cfg.gait.duty)
+        self.sent_fz = np.where(stance & past_impact & slow[:, None], f_sent[..., 2], 0.0)
+        self.sent_ratio = np.abs(f_sent[..., :2]).sum(-1) / np.maximum(f_sent[..., 2], 1.0)
         if self.observer is not None:
             lever = kin.feet_w - kin.com_w[:, None]
             k = 1.0 if self.weigher is None else self.weigher.scale[:, None, None]
@@ -433,7 +442,8 @@ class MPCController(Controller):
         if rob.torque_bounds:
             A, b = torque_rows(kin.jac_w[envs], 1.0)
             torque = (A, b * (self.motor_strength()[envs] / k)[:, None, None])
-        forces, _ = self.mpc.solve(x0, xref, r, yaw_ref, contacts, envs, disturbance=disturbance, torque=torque)
+        mu = None if self.slip is None else self.slip.mu[envs]
+        forces, _ = self.mpc.solve(x0, xref, r, yaw_ref, contacts, envs, disturbance=disturbance, torque=torque, mu=mu)
         if self.weigher is not None:
             forces = forces * k[:, None, None, None]
         self.forces[envs] = forces

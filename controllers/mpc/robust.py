@@ -35,7 +35,12 @@ Each is off by default (the shipped MPC) and can be switched on alone:
   target, not its feedback loop; the legs' gravity and Coriolis terms stay in the torque;
 * **friction-aware cone** (``friction_mu`` > 0): the MPC's pyramid uses this conservative μ, and the
   reference planner's acceleration, jerk and speed × yaw-rate limits shrink with it
-  (:func:`robust_planner`), so that the reference asks for no more than the floor can give.
+  (:func:`robust_planner`), so that the reference asks for no more than the floor can give;
+* **friction estimate** (``friction_estimate``): :class:`SlipDetector` watches the stance feet's
+  speed. Each env's pyramid μ starts cautious (``friction_mu_start``) and climbs to the nominal
+  until the feet first slide; while they slide it drops toward ``friction_mu_min``, and after a
+  slide it recovers only slowly. The reference is left as planned: the robot then accelerates as the
+  floor allows, and the planner replans when it falls behind.
 """
 from __future__ import annotations
 
@@ -82,6 +87,21 @@ class RobustConfig:
     #: friction-aware cone: the conservative μ of the MPC's pyramid (0: ``MPCConfig.mu``), the
     #: planner's limits scaled with it
     friction_mu: float = 0.0
+    #: friction estimate: each env's pyramid μ lowered while its stance feet slide (:class:`SlipDetector`)
+    friction_estimate: bool = False
+    #: a slide: the stance feet's mean speed, low-passed over ``slip_time_constant``, above this [m/s]
+    slip_speed: float = 1.0
+    slip_time_constant: float = 0.05  #: [s]
+    friction_mu_min: float = 0.22  #: the lowest μ the estimate goes to
+    #: a slide at a force ratio r (tangential ÷ normal of the forces sent) bounds the floor's μ below r:
+    #: the estimate falls toward this × r
+    friction_slip_margin: float = 0.8
+    friction_drop_rate: float = 10.0  #: how fast μ falls while sliding [1/s]
+    friction_recover_rate: float = 0.02  #: how fast it returns to the nominal μ while gripping, after a slide [1/s]
+    #: the μ an episode starts from (0: the nominal): a robot on an unknown floor starts cautious and
+    #: climbs to the nominal μ at ``friction_probe_rate`` until its feet first slide
+    friction_mu_start: float = 0.3
+    friction_probe_rate: float = 0.4  #: [1/s]
     #: swing legs tracked by the motors' joint PD at this stiffness [N·m/rad] instead of the Cartesian PD
     #: in the torque command (0: off); the damping is ``SwingConfig.joint_kd``
     swing_joint_kp: float = 0.0
@@ -268,6 +288,59 @@ class StrengthEstimator:
         gain = np.where(agree, gain, 0.0)
         self.sent += gain * (np.where(both, sent_fz, 0.0).sum(1) - self.sent)
         self.measured += gain * (np.where(both, foot_force, 0.0).sum(1) - self.measured)
+        self.last_time = time.copy()
+        self.primed[:] = True
+
+
+class SlipDetector:
+    """Each of B robots' friction coefficient, lowered while its stance feet slide.
+
+    :meth:`update` every control step with the feet's horizontal speeds ``(B, 4)`` [m/s], which feet are in
+    settled stance ``(B, 4)`` (scheduled on the ground, past the touch-down, loaded) and the force ratio
+    ``(B, 4)`` (``(|f_x| + |f_y|) / f_z``, the diamond's) of the forces they were sent: their mean speed is
+    low-passed (``slip_time_constant``); above ``slip_speed`` the env's ``mu`` falls at
+    ``friction_drop_rate`` per second toward ``friction_slip_margin`` × their mean ratio (a floor that slides
+    at ratio r has μ < r), not below ``friction_mu_min``. Otherwise it climbs to ``mu_nominal``: from
+    ``friction_mu_start`` at ``friction_probe_rate`` until the first slide, at ``friction_recover_rate``
+    after. A push's one slide, at the large ratio of the recovery, lowers μ by little; a slippery floor's
+    slides recur, each at a lower ratio, until μ is the floor's.
+    A foot that grips moves only by its sphere's roll; a trot at 3 m/s on the nominal floors stays below
+    1 m/s, on 0.4 × friction the feet slide at 2–4 m/s.
+    """
+
+    def __init__(self, mu_nominal: float, cfg: RobustConfig):
+        self.mu_nominal = float(mu_nominal)
+        self.cfg = cfg
+        self.mu_start = min(cfg.friction_mu_start, self.mu_nominal) if cfg.friction_mu_start > 0 else self.mu_nominal
+        self.resize(1)
+
+    def resize(self, B: int) -> None:
+        self.mu = np.full(B, self.mu_start)
+        self.speed = np.zeros(B)  # low-passed mean stance-foot speed [m/s]
+        self.slid = np.zeros(B, dtype=bool)  # a slide seen since the reset
+        self.last_time = np.zeros(B)
+        self.primed = np.zeros(B, dtype=bool)
+
+    def reset(self, ids) -> None:
+        self.mu[ids] = self.mu_start
+        self.speed[ids] = 0.0
+        self.slid[ids] = False
+        self.primed[ids] = False
+
+    def update(self, time: np.ndarray, foot_speed: np.ndarray, settled: np.ndarray, ratio: np.ndarray) -> None:
+        c = self.cfg
+        dt = np.where(self.primed, np.maximum(time - self.last_time, 0.0), 0.0)
+        n = settled.sum(1)
+        mean = np.where(settled, foot_speed, 0.0).sum(1) / np.maximum(n, 1)
+        bound = c.friction_slip_margin * np.where(settled, ratio, 0.0).sum(1) / np.maximum(n, 1)
+        target = np.maximum(c.friction_mu_min, np.minimum(self.mu, bound))
+        gain = np.where(n > 0, np.minimum(dt / c.slip_time_constant, 1.0), 0.0)
+        self.speed += gain * (mean - self.speed)
+        sliding = self.speed > c.slip_speed
+        self.slid |= sliding
+        climb = np.where(self.slid, c.friction_recover_rate, c.friction_probe_rate)
+        self.mu = np.where(sliding, np.maximum(self.mu - c.friction_drop_rate * dt, target),
+                           np.minimum(self.mu + climb * dt, self.mu_nominal))
         self.last_time = time.copy()
         self.primed[:] = True
 

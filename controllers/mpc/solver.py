@@ -146,7 +146,7 @@ class BatchedConvexMPC:
         return Hs, np.zeros((n, n)), g
 
     def solve(self, x0: np.ndarray, xref: np.ndarray, r: np.ndarray, yaw: np.ndarray, contacts: np.ndarray,
-              envs=None, disturbance=None, torque=None) -> tuple[np.ndarray, np.ndarray]:
+              envs=None, disturbance=None, torque=None, mu=None) -> tuple[np.ndarray, np.ndarray]:
         """Forces ``(E, N, 4, 3)`` [N, world] and ``ok (E,)`` for the envs ``envs`` (default all).
 
         ``x0 (E, 13)``, ``xref (E, 13, N)``, ``r (E, 12, N)`` foot − CoM [m, world], ``yaw (E, N)``,
@@ -154,7 +154,8 @@ class BatchedConvexMPC:
         object's per-env memory). ``ok[e]`` False: env e got the fallback. ``disturbance (E, 6)``:
         constant accelerations in the dynamics (:func:`.srb.condense_blocks`); ``torque``: ``(A (E, 4,
         3, 3), b (E, 4, 3))`` of :func:`.robust.torque_rows`, the rows ``|A_leg f| ≤ b_leg`` added for
-        every stance foot-step (and the fallback's forces scaled into them).
+        every stance foot-step (and the fallback's forces scaled into them). ``mu (E,)``: each env's friction
+        coefficient of the pyramid (default ``MPCConfig.mu`` for all).
         """
         N = self.cfg.horizon
         envs = np.arange(self.num_envs) if envs is None else np.asarray(envs, dtype=int)
@@ -170,19 +171,20 @@ class BatchedConvexMPC:
         static = self._static(contacts)
         warm = np.where(self.has_prev[envs, None, None, None], shifted, static)
         t1 = time.perf_counter()
-        U, ok = self._solve_envs(envs, Hs, Hc, g, warm, contacts, finite, torque)
+        mu = np.full(E, self.cfg.mu) if mu is None else np.broadcast_to(np.asarray(mu, dtype=float), (E,))
+        U, ok = self._solve_envs(envs, Hs, Hc, g, warm, contacts, finite, torque, mu)
         self.solve_times.append(time.perf_counter() - t1)
         forces = U.reshape(E, N, 4, 3)
         bad = np.flatnonzero(~ok)
         if bad.size:
-            forces[bad] = self._fallback(envs[bad], contacts[bad], shifted[bad], static[bad])
+            forces[bad] = self._fallback(envs[bad], contacts[bad], shifted[bad], static[bad], mu[bad])
             if torque is not None:
                 forces[bad] = within_torque(forces[bad], torque[0][bad], torque[1][bad])
         self.prev_u[envs] = forces
         self.has_prev[envs] = True
         return forces, ok
 
-    def _solve_envs(self, envs, Hs, Hc, g, warm, contacts, finite, torque=None) -> tuple[np.ndarray, np.ndarray]:
+    def _solve_envs(self, envs, Hs, Hc, g, warm, contacts, finite, torque, mu) -> tuple[np.ndarray, np.ndarray]:
         """Stance-force QPs of every env with finite data: warm-started, then one cold retry of the
         failures. Returns ``U (E, 12N)`` (zeros where not solved) and ``ok (E,)``."""
         cfg = self.cfg
@@ -201,10 +203,10 @@ class BatchedConvexMPC:
             for e in todo:
                 idx = idxs[e]
                 sel = np.ix_(idx, idx)
-                x_ws = np.clip(warm[e].reshape(-1)[idx], -cfg.mu * cfg.fz_max, cfg.fz_max) if attempt == 0 else None
+                x_ws = np.clip(warm[e].reshape(-1)[idx], -mu[e] * cfg.fz_max, cfg.fz_max) if attempt == 0 else None
                 legs = np.flatnonzero(flat[e]) % 4
-                cons = self._constraints(idx.size // 3) if torque is None else \
-                    torque_constraints(self._constraints(idx.size // 3), torque[0][e, legs], torque[1][e, legs])
+                cons = self._constraints(idx.size // 3, mu[e]) if torque is None else \
+                    torque_constraints(self._constraints(idx.size // 3, mu[e]), torque[0][e, legs], torque[1][e, legs])
                 jobs.append((Hs[e][sel] + Hc[sel], g[e, idx], cons, x_ws))
             failed = []
             for e, (x, st), job in zip(todo, self._solve_many(jobs), jobs, strict=True):
@@ -212,7 +214,7 @@ class BatchedConvexMPC:
                 # inputs at other memory addresses, and the closed loop would amplify them
                 x = np.round(x, FORCE_DECIMALS)
                 status[e] = "PROXQP_SOLVED" if st == solved_status else str(st).split(".")[-1]
-                within = self._violation(x) < 1.0 and (torque is None or _row_violation(x, job[2]) < 1.0)
+                within = self._violation(x, mu[e]) < 1.0 and (torque is None or _row_violation(x, job[2]) < 1.0)
                 if st == solved_status and within:
                     ok[e] = True
                     U[e, idxs[e]] = x
@@ -224,17 +226,17 @@ class BatchedConvexMPC:
         self.last_status = status
         return U, ok
 
-    def _violation(self, x: np.ndarray) -> float:
+    def _violation(self, x: np.ndarray, mu: float) -> float:
         """Largest constraint violation [N] of stance forces ``x (3 nf,)`` (inf if non-finite)."""
         f = x.reshape(-1, 3)
         if not np.isfinite(f).all():
             return np.inf
-        cone = f @ friction_rows(self.cfg.mu, self.cfg.friction_cone).T
+        cone = f @ friction_rows(mu, self.cfg.friction_cone).T
         return float(max(0.0, cone.max(), (f[:, 2] - self.cfg.fz_max).max(), (self.cfg.fz_min - f[:, 2]).max()))
 
-    def _constraints(self, nf: int):
+    def _constraints(self, nf: int, mu: float):
         cfg = self.cfg
-        return stance_constraints(cfg.mu, cfg.friction_cone, cfg.fz_min, cfg.fz_max, nf)
+        return stance_constraints(float(mu), cfg.friction_cone, cfg.fz_min, cfg.fz_max, nf)
 
     def _solve_many(self, jobs) -> list:
         """Solve QPs ``(H, g, (C, lo, hi), x_warm or None)``; returns ``(x, status)`` per QP, in order."""
@@ -294,7 +296,7 @@ class BatchedConvexMPC:
         f[..., 2] = contacts * self.mass * GRAVITY / n
         return f
 
-    def _fallback(self, envs, contacts, shifted, static) -> np.ndarray:
+    def _fallback(self, envs, contacts, shifted, static, mu) -> np.ndarray:
         """Per env: previous solution shifted (if any and it carries > 30 % of the weight), else static."""
         cfg = self.cfg
         use_shift = self.has_prev[envs] & np.isfinite(shifted).all((1, 2, 3)) \
@@ -304,6 +306,7 @@ class BatchedConvexMPC:
         self.fallback_static_count[envs[~use_shift]] += 1
         f = np.where(use_shift[:, None, None, None], np.nan_to_num(shifted), static)
         c = contacts[..., None]
-        lo = c * np.array([-cfg.mu * cfg.fz_max, -cfg.mu * cfg.fz_max, cfg.fz_min])
-        hi = c * np.array([cfg.mu * cfg.fz_max, cfg.mu * cfg.fz_max, cfg.fz_max])
-        return project_to_cone(np.clip(f, lo, hi), cfg.mu, cfg.friction_cone)
+        m = np.asarray(mu, dtype=float)[:, None, None, None]
+        lo = c * np.concatenate([-m * cfg.fz_max, -m * cfg.fz_max, np.full_like(m, cfg.fz_min)], axis=-1)
+        hi = c * np.concatenate([m * cfg.fz_max, m * cfg.fz_max, np.full_like(m, cfg.fz_max)], axis=-1)
+        return project_to_cone(np.clip(f, lo, hi), m, cfg.friction_cone)

@@ -53,8 +53,9 @@ def friction_pyramid(mu: float, horizon: int, cone: str = "box") -> np.ndarray:
     return np.kron(np.eye(4 * horizon), friction_rows(mu, cone))
 
 
-def project_to_cone(f: np.ndarray, mu: float, cone: str = "box") -> np.ndarray:
-    """Forces ``(..., 3)`` with the tangential part shrunk into the friction pyramid (``f_z`` kept)."""
+def project_to_cone(f: np.ndarray, mu: float | np.ndarray, cone: str = "box") -> np.ndarray:
+    """Forces ``(..., 3)`` with the tangential part shrunk into the friction pyramid (``f_z`` kept); ``mu`` a
+    scalar or an array that broadcasts against ``f[..., :1]``."""
     f = np.array(f, dtype=float)
     fz = np.maximum(f[..., 2:3], 0.0)
     if cone == "box":
