@@ -91,7 +91,7 @@ TARGETS = {"delay": ("latency=20",), "observer": ("payload=5", "motor=0.8", "pus
            "joint-swing-40": ("latency=20",), "joint-swing+delay": ("latency=20",)}
 #: the rows of the default table (``all``, the friction cone everywhere, only with ``--method all``)
 DEFAULT_METHODS = ("off", "delay", "observer", "mass", "strength", "torque", "friction", "friction-estimate",
-                   "every-10ms", "all-but-friction", "mpc-robust")
+                   "all-but-friction", "mpc-robust")
 
 
 def run_cell(method: str, axis: str, episodes: int, seed: int) -> list[dict]:
