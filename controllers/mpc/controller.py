@@ -254,7 +254,8 @@ class MPCController(Controller):
             dq_des[stand] = 0.0
             tau[stand] = 0.0
         s = self.motor_strength()
-        self.sent_fz = np.where(stand[:, None], 0.0, self.sent_fz / s[:, None])
+        if self.strength is not None:
+            self.sent_fz = np.where(stand[:, None], 0.0, self.sent_fz / s[:, None])
         if (s != 1.0).any():  # the motors deliver s × the command
             k = s[:, None]
             kp, kd, tau = kp / k, kd / k, np.clip(tau / k, -go2.TORQUE_LIMIT, go2.TORQUE_LIMIT)
@@ -345,12 +346,13 @@ class MPCController(Controller):
             self._solve_mpc(envs, state, kin, stance)
         self.calls += 1
         tau, dq_des, kd, q_des, kp, f_sent = self._joint_commands(t, kin, stance, prog, t_sw, state.joint_pos)
-        # divided by the strength in act(); the estimate reads slow gaits past the touch-down's impact only
-        # (a foot in contact that was sent no force makes StrengthEstimator skip the step)
-        slow = state.planar_speed < cfg.robust.strength_max_speed
-        past_impact = self.gait.standing[:, None] | (self.gait.phase() > 0.3 * cfg.gait.duty)
-        self.sent_fz = np.where(stance & past_impact & slow[:, None], f_sent[..., 2], 0.0)
-        self.sent_ratio = np.abs(f_sent[..., :2]).sum(-1) / np.maximum(f_sent[..., 2], 1.0)
+        if self.strength is not None:  # divided by the strength in act(); the estimate reads slow gaits past
+            # the touch-down's impact only (a foot in contact that was sent no force makes it skip the step)
+            slow = state.planar_speed < cfg.robust.strength_max_speed
+            past_impact = self.gait.standing[:, None] | (self.gait.phase() > 0.3 * cfg.gait.duty)
+            self.sent_fz = np.where(stance & past_impact & slow[:, None], f_sent[..., 2], 0.0)
+        if self.slip is not None:
+            self.sent_ratio = np.abs(f_sent[..., :2]).sum(-1) / np.maximum(f_sent[..., 2], 1.0)
         if self.observer is not None:
             lever = kin.feet_w - kin.com_w[:, None]
             k = 1.0 if self.weigher is None else self.weigher.scale[:, None, None]
