@@ -334,6 +334,10 @@ def test_switches_change_the_fingerprint_and_off_keeps_it(ctrl):
     assert MPCController(MPCControllerConfig(robust=RobustConfig())).fingerprint() == ctrl.fingerprint()
     with pytest.raises(ValueError, match="latency_s"):
         RobustConfig(latency_s=-0.01)
+    with pytest.raises(ValueError, match="slip_time_constant"):
+        RobustConfig(slip_time_constant=0.0)
+    with pytest.raises(ValueError, match="friction_slip_margin"):
+        RobustConfig(friction_slip_margin=1.5)
 
 
 def test_known_motor_strength_divides_the_commands():

@@ -38,9 +38,10 @@ Each is off by default (the shipped MPC) and can be switched on alone:
   (:func:`robust_planner`), so that the reference asks for no more than the floor can give;
 * **friction estimate** (``friction_estimate``): :class:`SlipDetector` watches the stance feet's
   speed. Each env's pyramid μ starts cautious (``friction_mu_start``) and climbs to the nominal
-  until the feet first slide; while they slide it drops toward ``friction_mu_min``, and after a
-  slide it recovers only slowly. The reference is left as planned: the robot then accelerates as the
-  floor allows, and the planner replans when it falls behind.
+  until the feet first slide; while they slide it drops toward ``friction_slip_margin`` × the force
+  ratio they slid at (not below ``friction_mu_min``), and after a slide it recovers only slowly.
+  The reference is left as planned: the robot then accelerates as the floor allows, and the planner
+  replans when it falls behind.
 """
 from __future__ import annotations
 
@@ -117,6 +118,12 @@ class RobustConfig:
             raise ValueError(f"RobustConfig.friction_mu must be >= 0, got {self.friction_mu!r}")
         if not (self.swing_joint_kp >= 0 and math.isfinite(self.swing_joint_kp)):
             raise ValueError(f"RobustConfig.swing_joint_kp must be finite and >= 0, got {self.swing_joint_kp!r}")
+        for name in ("strength_time_constant", "slip_time_constant", "friction_mu_min", "friction_drop_rate"):
+            v = getattr(self, name)
+            if not (v > 0 and math.isfinite(v)):
+                raise ValueError(f"RobustConfig.{name} must be finite and > 0, got {v!r}")
+        if not 0 < self.friction_slip_margin <= 1:
+            raise ValueError(f"RobustConfig.friction_slip_margin must be in (0, 1], got {self.friction_slip_margin!r}")
         object.__setattr__(self, "observer_max_acc", tuple(float(a) for a in self.observer_max_acc))
 
 
@@ -245,12 +252,12 @@ class StrengthEstimator:
 
     The motors deliver ``s`` × the commanded torque, so a stance leg commanded ``−J_legᵀ f`` pushes the
     ground with about ``s f``. :meth:`update` every control step with the vertical forces that were sent
-    on the last step ``f_z (B, 4)`` (after the division by the strength then in use; the controller sends
+    on the last step ``f_z (B, 4)`` (after the division by the strength then in use; the controller passes
     0 for feet in their touch-down's impact, the first 30 % of a stance, and for a robot faster than
     ``RobustConfig.strength_max_speed``, whose leg dynamics bias the ratio) and the normal forces
-    measured now; it reads only steps where the feet in contact are exactly the feet sent a force, and
-    low-passes both sums (time constant ``tau``). ``scale (B,)``: their ratio, clipped to ``SCALE_RANGE``; 1 until the
-    commanded force has built up.
+    measured now; it reads only steps where the feet in contact are exactly the feet passed a force,
+    and low-passes both sums (time constant ``tau``). ``scale (B,)``: their ratio, clipped to
+    ``SCALE_RANGE``; 1 until the commanded force has built up.
     """
 
     SCALE_RANGE = (0.5, 1.25)
