@@ -86,6 +86,10 @@ class PlannerConfig:
     #: goal missed: this long after a goal's planned pass time with the goal not reached, the
     #: planner replans to that goal alone, reached at rest (the stop switch can then fire) [s]
     miss_grace: float = 0.35
+    #: what a missed goal is replanned to: ``"stop"`` (that goal alone, reached at rest) or
+    #: ``"through"`` (from the measured state through that goal's centre and on through the rest,
+    #: moving; a second miss of the same goal replans to the stop)
+    miss_recovery: str = "stop"
     #: bound on planar speed × |yaw rate| [m·rad/s²] along every segment (inf: none): a segment
     #: whose reference turns the heading fast while moving fast is stretched in time
     turn_speed_product: float = math.inf
@@ -131,6 +135,8 @@ class PlannerConfig:
             raise ValueError("PlannerConfig.pass_speed_fractions must each be in (0, 1]")
         if not (math.isfinite(self.miss_grace) and self.miss_grace >= 0.0):
             raise ValueError("PlannerConfig.miss_grace must be finite and >= 0")
+        if self.miss_recovery not in ("stop", "through"):
+            raise ValueError(f"PlannerConfig.miss_recovery must be 'stop' or 'through', got {self.miss_recovery!r}")
         for name in ("reach_xy_margin", "reach_yaw_margin", "reach_yaw_max"):
             value = getattr(self, name)
             if not (math.isfinite(value) and value >= 0.0):

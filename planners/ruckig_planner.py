@@ -68,7 +68,9 @@ Missed goals, holding, yaw unwrapping (:class:`LookaheadPlanner`)
     heading change within 3° of 180° turns toward the side the goal lies on) and every replan
     keeps them, so noise in the measured yaw cannot flip a half turn. A goal the task has not
     reported reached ``miss_grace`` s after its planned pass time is replanned alone, reached at
-    rest and held until reported (the stop switch can fire); :class:`StopAndGoPlanner` always
+    rest and held until reported (the stop switch can fire); with ``miss_recovery="through"`` the
+    first miss instead replans from the measured state through the goal's centre and on, moving,
+    and only a second miss of that goal stops there; :class:`StopAndGoPlanner` always
     plans to the current goal only and holds it. ``run_out`` > 0 passes the last goal moving.
 """
 
@@ -265,7 +267,9 @@ class LookaheadPlanner:
 
     Missed goal: when ``miss_grace`` s have passed after goal k's planned pass time and the task
     still reports k, the planner replans to goal k alone, reached at rest, and holds there until
-    k changes (the stop switch can fire; ``miss_count`` counts these). Target yaws are unwrapped
+    k changes (the stop switch can fire; ``miss_count`` counts these); with
+    ``PlannerConfig.miss_recovery="through"`` the first miss of k replans from the measured position
+    and velocity through k's centre and the rest, and a second miss of k to the stop. Target yaws are unwrapped
     once per :meth:`reset` (:func:`unwrap_goal_yaws`) and kept by every replan.
     """
 
@@ -285,7 +289,15 @@ class LookaheadPlanner:
         self.last_replan_reason: str | None = None
         #: goals missed at their pass time since :meth:`reset` (each replanned to a stop)
         self.miss_count = 0
-        self._recovering = False
+        #: misses of the current goal so far (0: none; with ``miss_recovery="through"`` the first
+        #: replans through the goal's centre, the second to a stop there)
+        self._misses = 0
+
+    @property
+    def _recovering(self) -> bool:
+        """The plan ends at rest on the missed current goal."""
+        through = self.config.miss_recovery == "through"
+        return self._misses >= (2 if through else 1)
 
     def _plan(self, start, k: int, t: float, start_acc=None) -> ChainTrajectory:
         stop_here = self.hold_at_goal or self._recovering
@@ -304,6 +316,8 @@ class LookaheadPlanner:
             points, yaws = pass_targets(start[:2], float(start[2]), goals, yaws, float(th.xy), float(th.yaw),
                                         c.reach_xy_margin, c.reach_yaw_margin, c.reach_yaw_max,
                                         None if beyond is None else beyond[:2])
+            if self._misses:  # the goal missed once: its centre, with its yaw
+                points[0], yaws[0] = goals[0, :2], self.goal_yaws[k]
             goals = np.column_stack([points, yaws])
         if beyond is not None:
             goals = np.vstack([goals, beyond])
@@ -324,7 +338,7 @@ class LookaheadPlanner:
         self.goal_index = 0
         self.replan_count = 0
         self.miss_count = 0
-        self._recovering = False
+        self._misses = 0
         self.last_replan_reason = None
         self.trajectory = self._plan(state, 0, t)
 
@@ -355,16 +369,18 @@ class LookaheadPlanner:
             raise ValueError(f"goal_index must be in [0, {n}], got {goal_index}")
         if k != self.goal_index:
             reason = "goal_index"
-            self._recovering = False
+            self._misses = 0
         elif (not self._recovering and not self.hold_at_goal and k < n
               and t > traj.segment_end_times[0] + self.config.miss_grace):
             reason = "missed_goal"
-            self._recovering = True
+            self._misses += 1
             self.miss_count += 1
         else:
             reason = None
         e_xy, e_yaw = self.tracking_error(t, state, ref_now)
         off_path, off_heading = e_xy > self.config.replan_error, e_yaw > self.config.replan_yaw_error
+        if reason == "missed_goal" and not self._recovering:  # back through the goal from where the robot is
+            off_path = True
         if reason is None and (off_path or off_heading):
             reason = "tracking_error"
         self.goal_index = k

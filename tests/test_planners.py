@@ -353,6 +353,40 @@ def test_missed_goal_is_replanned_to_a_stop_and_held():
     assert planner.trajectory.num_segments == 2  # through the remaining goals again
 
 
+def test_missed_goal_through_recovery_replans_moving_from_the_robot_then_stops_on_a_second_miss():
+    """``miss_recovery="through"``: the first miss replans from the measured state through the goal's centre
+    (not a pass point inside its region) and on through the rest, moving; a second miss of it, to a stop."""
+    from smoothturn.task import Thresholds
+
+    goals = TRACKS["90ccw"]
+    cfg = PlannerConfig(miss_grace=0.2, reach_slack=True, miss_recovery="through")
+    planner = LookaheadPlanner(cfg)
+    planner.reset(goals, START, thresholds=Thresholds.parse("0.2,30,0.5,60"))
+    first = planner.trajectory.at_time(planner.trajectory.segment_end_times[0]).pos[:2]
+    assert np.linalg.norm(first - goals[0, :2]) > 1e-3  # the plan passes inside the region, off the centre
+    t = planner.trajectory.segment_end_times[0] + 0.25
+    robot = follow(planner, t)
+    robot[:2] += [0.05, -0.12]  # where the robot is, off the reference
+    assert planner.update(t, robot, 0) and planner.last_replan_reason == "missed_goal"
+    traj = planner.trajectory
+    assert traj.num_segments == goals.shape[0]  # through every remaining goal
+    np.testing.assert_allclose(traj.at_time(t).pos[:2], robot[:2], atol=1e-9)
+    at_goal = traj.at_time(traj.segment_end_times[0])
+    np.testing.assert_allclose(at_goal.pos[:2], goals[0, :2], atol=1e-6)
+    assert np.linalg.norm(at_goal.vel[:2]) > 0.1  # passed moving
+    # missed again: that goal alone, at rest
+    t2 = traj.segment_end_times[0] + 0.25
+    assert planner.update(t2, follow(planner, t2), 0) and planner.miss_count == 2
+    late = planner.trajectory.at_time(planner.trajectory.t_end + 3.0)
+    assert planner.trajectory.num_segments == 1 and np.abs(late.vel).max() == 0.0
+    np.testing.assert_allclose(late.pos[:2], goals[0, :2], atol=1e-6)
+    # reached: the next goal's misses start from none
+    t3 = planner.trajectory.t_end + 3.0
+    assert planner.update(t3, follow(planner, t3), 1) and planner.trajectory.num_segments == goals.shape[0] - 1
+    with pytest.raises(ValueError, match="miss_recovery"):
+        PlannerConfig(miss_recovery="retry")
+
+
 def test_stop_and_go_holds_the_current_goal_until_reached():
     goals = TRACKS["150zigzag"]
     planner = StopAndGoPlanner()
