@@ -84,7 +84,8 @@ class PlannerConfig:
     #: pass directions searched at each goal, offsets (rad) from the bisector toward the next segment
     pass_direction_offsets: tuple[float, ...] = (0.0, math.radians(15.0), -math.radians(15.0))
     #: goal missed: this long after a goal's planned pass time with the goal not reached, the
-    #: planner replans to that goal alone, reached at rest (the stop switch can then fire) [s]
+    #: planner replans (``miss_recovery``; by default to that goal alone, reached at rest, where the
+    #: stop switch can then fire) [s]
     miss_grace: float = 0.35
     #: what a missed goal is replanned to: ``"stop"`` (that goal alone, reached at rest) or
     #: ``"through"`` (from the measured state through that goal's centre and on through the rest,

@@ -287,7 +287,7 @@ class LookaheadPlanner:
         self.replan_count = 0
         #: why the last replan happened: None, "goal_index", "tracking_error" or "missed_goal".
         self.last_replan_reason: str | None = None
-        #: goals missed at their pass time since :meth:`reset` (each replanned to a stop)
+        #: goals missed at their pass time since :meth:`reset` (each replanned as ``miss_recovery`` says)
         self.miss_count = 0
         #: misses of the current goal so far (0: none; with ``miss_recovery="through"`` the first
         #: replans through the goal's centre, the second to a stop there)
