@@ -20,7 +20,9 @@ from .srb import MPCConfig, build_qp_function, condense_batch, friction_pyramid
 from .swing import SwingConfig, raibert_foothold, swing_point
 
 register("mpc", MPCController, default=True)
-register("mpc-stop", lambda: MPCController(stop_and_go=True), default=True)
+# stop-and-go: at rest on every goal, so the reach regions and the agile limits buy it little; it keeps the
+# cautious planner and pyramid, whose margins hold weak motors and a payload on 90ccw
+register("mpc-stop", lambda: MPCController(cautious_config(), stop_and_go=True), default=True)
 # The switches of :class:`RobustConfig` that need nothing told (online mass, motor-strength and friction
 # estimates, torque-limit-aware force bounds), the MPC solved every 10 ms (a push is answered sooner), on
 # the cautious planner and pyramid (:func:`cautious_config`); not in the default comparison.

@@ -12,19 +12,19 @@ from .swing import SwingConfig
 
 
 def mpc_planner_config() -> PlannerConfig:
-    """The reference planner of ``mpc`` and ``mpc-stop`` (``MPCControllerConfig.planner``).
+    """The reference planner of ``mpc`` (``MPCControllerConfig.planner``).
 
-    Each goal is passed inside its reach region (``reach_slack``: pass points within ε_xy − 0.14 m
-    of the centre, pass yaws within ε_θ − 0.26 rad (15°) of the goal's), a missed goal is replanned through
-    its centre while moving (``miss_recovery="through"``). Planar speed 3.3 m/s (the trot's top
-    speed; a straight at 3.15 m/s still tips the trunk forward by ~0.2 rad), acceleration 8 m/s²
-    and jerk 48 m/s³ (the friction pyramid, not the reference, then limits the push-off; 12 m/s²
-    lifted the base to straight legs and fell), yaw rate 6 rad/s, yaw acceleration 20 rad/s² and
-    jerk 120 rad/s³ with planar speed × yaw rate at most 6 m·rad/s² (the random tracks' short legs
-    turn the heading far; without the product bound the fast turns fell). Corner speeds scale with
-    3 m/s; a missed goal is replanned 0.15 s after its pass time; the last goal is passed moving,
-    at rest 1 m beyond it (the task ends at the last goal; ``mpc-stop`` stops at every goal). The
-    step and horizon are the MPC's (the controller samples at ``MPCConfig.dt`` anyway).
+    Each goal is passed inside its reach region (``reach_slack``: pass points within ε_xy − 0.14 m of
+    the centre, pass yaws within ε_θ − 0.26 rad of the goal's); a missed goal is replanned through its
+    centre while moving (``miss_recovery="through"``). Planar speed 3.3 m/s (about the trot's top
+    speed: running straight at 3.1–3.2 m/s the trunk pitches forward by ~0.2 rad), acceleration
+    8 m/s² and jerk 48 m/s³ (past the friction pyramid's μ g, which then limits the push-off; at
+    12 m/s² the MPC pushed its base up to straight legs after sharp corners and fell), yaw rate
+    6 rad/s, yaw acceleration 20 rad/s² and jerk 120 rad/s³, with planar speed × yaw rate at most
+    6 m·rad/s² (the random tracks' short legs turn the heading far). Corner speeds scale with 3 m/s; a
+    missed goal is replanned 0.15 s after its pass time; the last goal is passed moving, at rest 1 m
+    beyond it (the task ends at the last goal). The step and horizon are the MPC's (the controller
+    samples at ``MPCConfig.dt`` anyway).
     """
     limits = PlannerLimits(v_max=3.3, a_max=8.0, j_max=48.0, yaw_rate_max=6.0, yaw_acc_max=20.0, yaw_jerk_max=120.0)
     return PlannerConfig(limits=limits, dt=0.025, horizon_steps=12, corner_speed_max=3.0, miss_grace=0.15,
@@ -33,9 +33,10 @@ def mpc_planner_config() -> PlannerConfig:
 
 
 def cautious_planner_config() -> PlannerConfig:
-    """The reference planner of ``mpc-robust``: goal centres and goal yaws, planar speed 3 m/s,
-    acceleration 5 m/s² (the trot reaches ~4; replans absorb the lag), yaw rate 3 rad/s and yaw
-    acceleration 8 rad/s², jerks 6× the accelerations; otherwise as :func:`mpc_planner_config`. It
+    """The reference planner of ``mpc-stop`` and ``mpc-robust``: goal centres and goal yaws, planar
+    speed 3 m/s, acceleration 5 m/s² (the trot reaches ~4; replans absorb the lag), yaw rate 3 rad/s and yaw
+    acceleration 8 rad/s², jerks 6× the accelerations; the step, horizon, corner scale, miss grace and run-out of
+    :func:`mpc_planner_config`. It
     leaves the margins that a robot off the nominal one (weak motors, a payload, a slippery floor)
     needs."""
     limits = PlannerLimits(v_max=3.0, a_max=5.0, j_max=30.0, yaw_rate_max=3.0, yaw_acc_max=8.0, yaw_jerk_max=48.0)
@@ -44,8 +45,9 @@ def cautious_planner_config() -> PlannerConfig:
 
 
 def cautious_config(**overrides) -> MPCControllerConfig:
-    """``mpc-robust``'s base: :func:`cautious_planner_config` and a friction pyramid with μ 0.55 (below
-    the evaluation's lowest floor, 0.6), with ``overrides`` (``MPCControllerConfig`` fields)."""
+    """``mpc-stop``'s config and ``mpc-robust``'s base: :func:`cautious_planner_config` and a friction
+    pyramid with μ 0.55 (below the evaluation's lowest floor, 0.6), with ``overrides``
+    (``MPCControllerConfig`` fields)."""
     return MPCControllerConfig(**{"mpc": MPCConfig(mu=0.55), "planner": cautious_planner_config(), **overrides})
 
 
