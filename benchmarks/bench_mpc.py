@@ -87,13 +87,7 @@ import numpy as np
 
 from smoothturn import go2
 from smoothturn.controllers.base import Commands
-from smoothturn.controllers.mpc import (
-    MPCConfig,
-    MPCController,
-    MPCControllerConfig,
-    cautious_config,
-    mpc_planner_config,
-)
+from smoothturn.controllers.mpc import MPCConfig, MPCController, MPCControllerConfig, mpc_planner_config
 from smoothturn.controllers.mpc.reference import TwistReference
 from smoothturn.planners import PlannerConfig, PlannerLimits
 from smoothturn.sim import SimConfig, Simulation
@@ -154,7 +148,7 @@ def run_spin(v: float, w: float, cfg: MPCControllerConfig, seconds: float = 3.5)
 
 
 def bench_spin(variant: dict | None = None) -> dict:
-    shipped = base_config()
+    shipped = MPCControllerConfig()
     configs = [("shipped", shipped),
                ("yaw_stance_fraction 0", replace(shipped, swing=replace(shipped.swing, yaw_stance_fraction=0.0)))]
     if variant is not None:
@@ -221,21 +215,10 @@ def bench_batch(seconds: float, sizes=(1, 16, 64, 256)) -> dict:
     return out
 
 
-#: ``--base``: the config every mode starts from (``"shipped"``: ``mpc``'s; ``"cautious"``: ``cautious_config()``,
-#: ``mpc-robust``'s base without its switches)
-BASES = {"shipped": MPCControllerConfig, "cautious": cautious_config}
-_base = ["shipped"]
-
-
-def base_config() -> MPCControllerConfig:
-    """The ``--base`` config (default ``mpc``'s)."""
-    return BASES[_base[0]]()
-
-
 def variant_config(overrides: dict) -> MPCControllerConfig:
-    """The ``--base`` ``MPCControllerConfig`` with ``overrides`` (``"mpc"``/``"gait"``/``"swing"``/``"planner"``: dicts
+    """The shipped ``MPCControllerConfig`` with ``overrides`` (``"mpc"``/``"gait"``/``"swing"``/``"planner"``: dicts
     of fields; ``"planner"`` may hold ``"limits"``, a dict of ``PlannerLimits`` fields)."""
-    shipped = base_config()
+    shipped = MPCControllerConfig()
     ov = dict(overrides)
     nested = {name: replace(getattr(shipped, name), **ov.pop(name, {})) for name in ("mpc", "gait", "swing")}
     planner_ov = dict(ov.pop("planner", {}))
@@ -270,7 +253,7 @@ def bench_cross_track(episodes: int) -> dict:
     from smoothturn.eval.runner import evaluate
     from smoothturn.tracks import PAPER_TRACKS
 
-    shipped = base_config()
+    shipped = MPCControllerConfig()
     out = {}
     for label, cfg in ((f"cross-track gain {shipped.cross_track_gain:g} (shipped)", shipped),
                        ("cross-track gain 0", replace(shipped, cross_track_gain=0.0))):
@@ -305,7 +288,7 @@ def bench_falls(variant: dict | None = None) -> dict:
     from smoothturn.task import Thresholds
     from smoothturn.tracks import load_track
 
-    shipped = base_config()
+    shipped = MPCControllerConfig()
     q_low = list(shipped.mpc.q_weights)
     q_low[5] = 200.0
     z200 = replace(shipped, mpc=replace(shipped.mpc, q_weights=q_low))
@@ -378,7 +361,7 @@ def bench_limits(variant: dict | None, tracks, threshold: str, episodes: int) ->
     from smoothturn.task import Thresholds
     from smoothturn.tracks import paper_track
 
-    configs = [("shipped", base_config())] + ([("--variant", variant_config(variant))] if variant else [])
+    configs = [("shipped", MPCControllerConfig())] + ([("--variant", variant_config(variant))] if variant else [])
     th = Thresholds.parse(threshold)
     out: dict = {}
     print(f"{episodes} episodes per track, seed 0, {threshold}; % of stance foot-ticks at the friction pyramid / "
@@ -470,12 +453,9 @@ def main(argv=None) -> int:
     ap.add_argument("--limits", action="store_true", help="how often the friction pyramid, fz_max, the reference "
                     "clip and the torque limits bind on --eval-track (default the paper tracks), shipped and "
                     "--variant, --eval-episodes each (and nothing else); see the module docstring")
-    ap.add_argument("--base", choices=sorted(BASES), default="shipped",
-                    help="the config every mode starts from: mpc's (shipped) or cautious_config() (mpc-robust's base)")
     ap.add_argument("--cross-track", type=int, default=0, metavar="N", help="(0.1 m, 5°) on the paper tracks with "
                     "and without cross-track feedback, N episodes per track (and nothing else); see the docstring")
     args = ap.parse_args(argv)
-    _base[0] = args.base
     out = {}
     if args.cross_track:
         out["cross_track"] = bench_cross_track(args.cross_track)

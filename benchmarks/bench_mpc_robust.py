@@ -29,7 +29,7 @@ import json
 import time
 from concurrent.futures import ProcessPoolExecutor
 
-from smoothturn.controllers.mpc import MPCController, MPCControllerConfig, RobustConfig, cautious_config
+from smoothturn.controllers.mpc import MPCController, MPCControllerConfig, RobustConfig
 
 TRACKS = ("90ccw", "150zigzag")
 THRESHOLD = "0.2,30,0.5,60"
@@ -55,14 +55,14 @@ SWING_JOINT_KP = 20.0
 
 def _config(delay=False, observer=False, mass=False, torque=False, friction=False, axis="none",
             joint_swing=0.0, strength=False, told=True, slip=False, mpc_every=None) -> MPCControllerConfig:
-    """``mpc-robust``'s base config (:func:`cautious_config`) with the named switches on, for a cell of
-    ``axis`` (the torque switch is told the motor strength: the cell's ``motor`` level, else 1)."""
+    """The shipped ``MPCControllerConfig`` with the named switches on, for a cell of ``axis`` (the torque
+    switch is told the motor strength: the cell's ``motor`` level, else 1)."""
     rc = RobustConfig(**(DELAY if delay else {}), observer=observer, mass_estimate=mass, torque_bounds=torque,
                       motor_strength=_motor(axis) if torque and told else 1.0, strength_estimate=strength,
                       friction_mu=FRICTION_MU if friction else 0.0, friction_estimate=slip,
                       swing_joint_kp=joint_swing)
     every = mpc_every or (DELAY_MPC_EVERY if delay else MPCControllerConfig.mpc_every)
-    return cautious_config(robust=rc, mpc_every=every)
+    return MPCControllerConfig(robust=rc, mpc_every=every)
 
 
 #: method → its config in a cell of the given axis

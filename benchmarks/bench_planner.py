@@ -1,9 +1,9 @@
 """The MPC's reference planner: plan time per replan, and each plan's time against the point-mass bound.
 
 For each track (the paper's four and ``--random`` random 8-goal tracks), at one threshold setting,
-three planners with ``mpc-robust``'s limits (``cautious_planner_config``: 3 m/s, 5 m/s²):
+three planners with the MPC's limits (``mpc_planner_config``):
 
-- ``centre``: that planner, aiming at every goal's centre with its yaw;
+- ``centre``: the shipped planner, aiming at every goal's centre with its yaw;
 - ``reach``: ``reach_slack=True``, passing each goal inside its reach region
   (:mod:`smoothturn.planners.reach`);
 - ``reach+arc``: that, with corner speeds from the largest arc that fits each corner at the
@@ -30,7 +30,7 @@ from dataclasses import replace
 
 import numpy as np
 
-from smoothturn.controllers.mpc import cautious_planner_config
+from smoothturn.controllers.mpc import mpc_planner_config
 from smoothturn.eval.metrics import GRAVITY, lower_bound_time
 from smoothturn.planners import LookaheadPlanner
 from smoothturn.task import Thresholds
@@ -60,13 +60,13 @@ def main(argv=None) -> int:
                     help="XY,YAW_DEG,XY_STOP,YAW_STOP_DEG (default: the headline)")
     ap.add_argument("--random", type=int, default=20, help="random 8-goal tracks, seeds 0..N-1 (default 20)")
     ap.add_argument("--a-max", type=float, default=None,
-                    help="planar acceleration limit m/s² (jerk limit 6×) instead of the planner's")
-    ap.add_argument("--yaw-rate", type=float, default=None, help="yaw rate limit rad/s instead of the planner's")
+                    help="planar acceleration limit m/s² (jerk limit 6×) instead of the MPC's")
+    ap.add_argument("--yaw-rate", type=float, default=None, help="yaw rate limit rad/s instead of the MPC's")
     ap.add_argument("--yaw-acc", type=float, default=None,
-                    help="yaw acceleration limit rad/s² (yaw jerk limit 6×) instead of the planner's")
+                    help="yaw acceleration limit rad/s² (yaw jerk limit 6×) instead of the MPC's")
     args = ap.parse_args(argv)
     th = Thresholds.parse(args.threshold)
-    centre_cfg = cautious_planner_config()
+    centre_cfg = mpc_planner_config()
     lim0 = centre_cfg.limits
     if args.a_max is not None:
         lim0 = replace(lim0, a_max=args.a_max, j_max=6.0 * args.a_max)

@@ -13,8 +13,8 @@ from smoothturn.eval import evaluate
 FAST = dict(progress=False, plots=False)
 #: controller → completion-time band [s] of episodes 0–2 on 60cw at (0.5, 60°)(0.5, 60°); all succeed.
 #: The main job's episodes 0–2 of that cell: smoothturn 3.40–3.48, baseline 3.84–3.96, mpc
-#: 3.325–3.485, mpc-stop 4.30–4.35 s.
-GOLDEN = {"smoothturn": (3.30, 3.60), "baseline": (3.75, 4.05), "mpc": (3.25, 3.60), "mpc-stop": (4.20, 4.45)}
+#: 3.945–4.10, mpc-stop 4.30–4.35 s.
+GOLDEN = {"smoothturn": (3.30, 3.60), "baseline": (3.75, 4.05), "mpc": (3.85, 4.20), "mpc-stop": (4.20, 4.45)}
 
 
 @pytest.mark.slow

@@ -16,7 +16,6 @@ from smoothturn.controllers.mpc import (
     MPCConfig,
     MPCController,
     MPCControllerConfig,
-    cautious_config,
     condense_batch,
 )
 from smoothturn.controllers.mpc.controller import STAND_KD, STAND_KP
@@ -298,10 +297,8 @@ def _simulate(ctrl, seconds, planner=None, goal=(0.0, 0.0, 0.0), B=1):
 
 
 def test_standing_robot_holds_height_with_mpc_forces():
-    """A working MPC (not its PD-stand fallback: kp = 0, QPs solved, no errors) holds the height. On the
-    goal-centre planner (:func:`cautious_config`): the goal here is never reported reached, and the
-    shipped planner's moving recovery of a missed goal walks the robot through it and back first."""
-    ctrl = MPCController(cautious_config())
+    """A working MPC (not its PD-stand fallback: kp = 0, QPs solved, no errors) holds the height."""
+    ctrl = MPCController()
     st, h, cmds = _simulate(ctrl, 2.0)
     assert abs(h[-100:, 0].mean() - ctrl.cfg.base_height) < 0.02
     assert np.ptp(h[-100:, 0]) < 0.01

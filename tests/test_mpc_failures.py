@@ -1,10 +1,6 @@
 """The MPC's failure paths on finite data: a QP that is not solved gets one cold retry, then the
 fallback (the previous solution shifted by one step, else the static stance); a planner error makes
-its env hold its pose. Each is counted in the controller's episode events.
-
-The controllers here run on :func:`cautious_config` (``mpc-robust``'s base: goal centres, 3 m/s, μ 0.55):
-the failure paths are the same code for every config, and the cases (a planner failing at 0.5 s, a
-robot braking from its speed then) are sized for that planner."""
+its env hold its pose. Each is counted in the controller's episode events."""
 from dataclasses import replace
 
 import numpy as np
@@ -12,7 +8,7 @@ import proxsuite
 import pytest
 
 from smoothturn.controllers.base import Commands
-from smoothturn.controllers.mpc import BatchedConvexMPC, MPCController, cautious_config
+from smoothturn.controllers.mpc import BatchedConvexMPC, MPCConfig, MPCController, MPCControllerConfig
 from smoothturn.controllers.mpc.srb import GRAVITY, project_to_cone
 from smoothturn.planners import LookaheadPlanner, PlannerError
 from smoothturn.sim import Randomization, SimConfig, Simulation
@@ -24,7 +20,7 @@ MAX_ITER = proxsuite.proxqp.QPSolverOutput.PROXQP_MAX_ITER_REACHED
 
 @pytest.fixture(scope="module")
 def ctrl():
-    return MPCController(cautious_config())
+    return MPCController()
 
 
 def _problems(B, N, seed=0):
@@ -145,8 +141,7 @@ def _sim(B, seconds, ctrl, cm, on_step=None):
 
 def test_qp_failures_inside_the_controller_are_counted_per_episode():
     """An MPC whose QPs never solve (iteration budget 1) runs on its fallbacks and counts every failure."""
-    base = cautious_config()
-    ctrl = MPCController(replace(base, mpc=replace(base.mpc, max_iter=1)))
+    ctrl = MPCController(replace(MPCControllerConfig(), mpc=replace(MPCConfig(), max_iter=1)))
     _sim(1, 0.3, ctrl, _commands(goal=(0.0, 0.0, 0.0)))
     ev = ctrl.episode_events(0)
     assert ev["mpc_solves"] >= 10 and ev["qp_failures"] == ev["mpc_solves"]
@@ -158,7 +153,7 @@ def test_a_planner_error_at_reset_makes_the_env_hold_its_pose(monkeypatch):
     def broken(self, goals_w, state_w, t=0.0):
         raise PlannerError("ruckig failed", {})
     monkeypatch.setattr(LookaheadPlanner, "reset", broken)
-    ctrl = MPCController(cautious_config())
+    ctrl = MPCController()
     st, start = _sim(1, 1.0, ctrl, _commands())
     assert ctrl.episode_events(0)["planner_errors"] == 1
     np.testing.assert_allclose(ctrl.ref_pos[0], np.tile(start[0], (ctrl.cfg.mpc.horizon + 1, 1)))
@@ -178,7 +173,7 @@ def test_a_planner_error_mid_episode_holds_that_env_only_and_is_counted_once(mon
             raise PlannerError("ruckig failed", {})
         return real(self, t, state_w, goal_index, ref_now)
     monkeypatch.setattr(LookaheadPlanner, "update", update)
-    ctrl = MPCController(cautious_config())
+    ctrl = MPCController()
     held = {}
 
     def on_step(n, st):

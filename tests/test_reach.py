@@ -8,7 +8,7 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from smoothturn.controllers.mpc import cautious_planner_config
+from smoothturn.controllers.mpc import mpc_planner_config
 from smoothturn.eval.metrics import GRAVITY, lower_bound_time
 from smoothturn.planners import LookaheadPlanner
 from smoothturn.planners.reach import disc_path, interval_path, pass_targets
@@ -113,7 +113,7 @@ def test_reach_planner_plans_random_tracks_and_a_start_inside_the_first_region(s
 
 
 def _reach_planner(thresholds, **kw):
-    planner = LookaheadPlanner(replace(cautious_planner_config(), reach_slack=True, **kw))
+    planner = LookaheadPlanner(replace(mpc_planner_config(), reach_slack=True, **kw))
     return planner
 
 
@@ -122,7 +122,7 @@ def test_reach_planner_passes_every_goal_inside_its_region_and_is_faster(name):
     """With the thresholds the reference is inside each goal's region (less the margins) at its
     pass time, and the chain to the last goal is shorter in time than the centre-aiming one."""
     goals = paper_track(name).goals_w
-    cfg = cautious_planner_config()
+    cfg = mpc_planner_config()
     slack = _reach_planner(HEADLINE)
     slack.reset(goals, np.zeros(6), thresholds=HEADLINE)
     centre = LookaheadPlanner(cfg)
@@ -159,7 +159,7 @@ def test_reach_planner_recovers_a_missed_goal_at_its_centre():
 def test_no_plan_beats_the_point_mass_lower_bound(track, slack):
     """Every plan under the same speed and acceleration limits reaches the last goal's region no
     sooner than the evaluation's point-mass bound at those limits."""
-    cfg = cautious_planner_config()
+    cfg = mpc_planner_config()
     planner = LookaheadPlanner(replace(cfg, reach_slack=slack))
     start = np.array([*track.start_w, 0.0, 0.0, 0.0])
     planner.reset(track.goals_w, start, thresholds=HEADLINE)

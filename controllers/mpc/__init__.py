@@ -11,7 +11,7 @@ bounds, friction-aware cone; all off by default).
 from smoothturn.kinematics import LegKinematics
 
 from ..base import register
-from .config import MPCControllerConfig, cautious_config, cautious_planner_config, mpc_planner_config
+from .config import MPCControllerConfig, mpc_planner_config
 from .controller import MPCController
 from .gait import GaitConfig, GaitScheduler
 from .robust import RobustConfig
@@ -20,16 +20,13 @@ from .srb import MPCConfig, build_qp_function, condense_batch, friction_pyramid
 from .swing import SwingConfig, raibert_foothold, swing_point
 
 register("mpc", MPCController, default=True)
-# stop-and-go: at rest on every goal, so the reach regions and the agile limits buy it little; it keeps the
-# cautious planner and pyramid, whose margins hold weak motors and a payload on 90ccw
-register("mpc-stop", lambda: MPCController(cautious_config(), stop_and_go=True), default=True)
+register("mpc-stop", lambda: MPCController(stop_and_go=True), default=True)
 # The switches of :class:`RobustConfig` that need nothing told (online mass, motor-strength and friction
-# estimates, torque-limit-aware force bounds), the MPC solved every 10 ms (a push is answered sooner), on
-# the cautious planner and pyramid (:func:`cautious_config`); not in the default comparison.
-register("mpc-robust", lambda: MPCController(cautious_config(mpc_every=2, robust=RobustConfig(
+# estimates, torque-limit-aware force bounds), the MPC solved every 10 ms (a push is answered sooner); not
+# in the default comparison.
+register("mpc-robust", lambda: MPCController(MPCControllerConfig(mpc_every=2, robust=RobustConfig(
     mass_estimate=True, strength_estimate=True, friction_estimate=True, torque_bounds=True))))
 
 __all__ = ["BatchedConvexMPC", "GaitConfig", "GaitScheduler", "LegKinematics", "MPCConfig", "MPCController",
-           "MPCControllerConfig", "RobustConfig", "SwingConfig", "build_qp_function", "cautious_config",
-           "cautious_planner_config", "condense_batch",
+           "MPCControllerConfig", "RobustConfig", "SwingConfig", "build_qp_function", "condense_batch",
            "friction_pyramid", "mpc_planner_config", "raibert_foothold", "swing_point"]

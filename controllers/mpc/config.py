@@ -12,43 +12,18 @@ from .swing import SwingConfig
 
 
 def mpc_planner_config() -> PlannerConfig:
-    """The reference planner of ``mpc`` (``MPCControllerConfig.planner``).
+    """The reference planner of ``mpc`` and ``mpc-stop`` (``MPCControllerConfig.planner``).
 
-    Each goal is passed inside its reach region (``reach_slack``: pass points within ε_xy − 0.14 m of
-    the centre, pass yaws within ε_θ − 0.26 rad of the goal's); a missed goal is replanned through its
-    centre while moving (``miss_recovery="through"``). Planar speed 3.3 m/s (about the trot's top
-    speed: running straight at 3.1–3.2 m/s the trunk pitches forward by ~0.2 rad), acceleration
-    8 m/s² and jerk 48 m/s³ (past the friction pyramid's μ g, which then limits the push-off; at
-    12 m/s² the MPC pushed its base up to straight legs after sharp corners and fell), yaw rate
-    6 rad/s, yaw acceleration 20 rad/s² and jerk 120 rad/s³, with planar speed × yaw rate at most
-    6 m·rad/s² (the random tracks' short legs turn the heading far). Corner speeds scale with 3 m/s; a
-    missed goal is replanned 0.15 s after its pass time; the last goal is passed moving, at rest 1 m
-    beyond it (the task ends at the last goal). The step and horizon are the MPC's (the controller
-    samples at ``MPCConfig.dt`` anyway).
+    Planar speed 3 m/s, acceleration 5 m/s² (the trot reaches ~4; replans absorb the lag), yaw rate
+    3 rad/s and yaw acceleration 8 rad/s² (12 fell on random six-goal tracks), jerks 6× the
+    accelerations; corner speeds scale with 3 m/s; a missed goal is replanned to a stop 0.15 s
+    after its pass time; the last goal is passed moving, at rest 1 m beyond it (the task ends at
+    the last goal, so braking to rest on it only costs time; ``mpc-stop`` stops at every goal).
+    The step and horizon are the MPC's (the controller samples at ``MPCConfig.dt`` anyway).
     """
-    limits = PlannerLimits(v_max=3.3, a_max=8.0, j_max=48.0, yaw_rate_max=6.0, yaw_acc_max=20.0, yaw_jerk_max=120.0)
-    return PlannerConfig(limits=limits, dt=0.025, horizon_steps=12, corner_speed_max=3.0, miss_grace=0.15,
-                         run_out=1.0, reach_slack=True, reach_xy_margin=0.14, reach_yaw_margin=0.26,
-                         miss_recovery="through", turn_speed_product=6.0)
-
-
-def cautious_planner_config() -> PlannerConfig:
-    """The reference planner of ``mpc-stop`` and ``mpc-robust``: goal centres and goal yaws, planar
-    speed 3 m/s, acceleration 5 m/s² (the trot reaches ~4; replans absorb the lag), yaw rate 3 rad/s and yaw
-    acceleration 8 rad/s², jerks 6× the accelerations; the step, horizon, corner scale, miss grace and run-out of
-    :func:`mpc_planner_config`. It
-    leaves the margins that a robot off the nominal one (weak motors, a payload, a slippery floor)
-    needs."""
     limits = PlannerLimits(v_max=3.0, a_max=5.0, j_max=30.0, yaw_rate_max=3.0, yaw_acc_max=8.0, yaw_jerk_max=48.0)
     return PlannerConfig(limits=limits, dt=0.025, horizon_steps=12, corner_speed_max=3.0, miss_grace=0.15,
                          run_out=1.0)
-
-
-def cautious_config(**overrides) -> MPCControllerConfig:
-    """``mpc-stop``'s config and ``mpc-robust``'s base: :func:`cautious_planner_config` and a friction
-    pyramid with μ 0.55 (below the evaluation's lowest floor, 0.6), with ``overrides``
-    (``MPCControllerConfig`` fields)."""
-    return MPCControllerConfig(**{"mpc": MPCConfig(mu=0.55), "planner": cautious_planner_config(), **overrides})
 
 
 @dataclass(frozen=True)

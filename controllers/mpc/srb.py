@@ -72,10 +72,9 @@ class MPCConfig:
 
     horizon: int = 12  #: number of steps N
     dt: float = 0.025  #: step [s]
-    #: friction coefficient of the pyramid. The eval floors have μ 0.6–1.0; with the diamond (below),
-    #: MuJoCo's own pyramid, 0.6 is within every such floor's cone in every direction (the box with
-    #: 0.45 is not, diagonally)
-    mu: float = 0.6
+    #: friction coefficient of the pyramid. The eval floors have μ 0.6–1.0; with the diamond (below)
+    #: 0.55 is within the floor's cone in every direction (the box with 0.4 is not, diagonally)
+    mu: float = 0.55
     #: shape of the friction pyramid in world axes: ``"box"`` (|f_x|, |f_y| ≤ μ f_z) or ``"diamond"``
     #: (|f_x| + |f_y| ≤ μ f_z). MuJoCo's pyramidal cone (condim 3) is the diamond: its edges are
     #: n ± μ t₁, n ± μ t₂, and on the flat floor the contact frame's tangents are the world x and y
