@@ -199,3 +199,30 @@ def test_an_evaluation_tells_controllers_its_thresholds():
     assert cmd.thresholds_of(1) == Thresholds(0.2, 0.5, 0.5, 1.0)
     assert Commands(*(getattr(cmd, f) for f in ("lookahead_b", "goals_w", "num_goals", "k", "time_left",
                                                    "episode_length"))).thresholds_of(0) is None
+
+
+@pytest.mark.parametrize("name", ["90ccw", "150zigzag"])
+def test_the_agile_planner_keeps_its_limits_passes_inside_the_regions_and_is_faster(name):
+    """``mpc-agile``'s planner on a paper track at the headline thresholds: every sampled speed,
+    acceleration and yaw rate within its limits (1 % for sampling), speed × yaw rate within 3 % of its bound
+    (the planner stretches a segment where its samples exceed it, module docstring), each goal passed
+    inside its region less the margins, and the last goal reached sooner than by ``mpc``'s planner."""
+    from smoothturn.controllers.mpc import agile_config, agile_planner_config
+
+    cfg = agile_planner_config()
+    assert agile_config().planner == cfg and agile_config().mpc.mu == 0.6
+    goals = paper_track(name).goals_w
+    agile, shipped = LookaheadPlanner(cfg), LookaheadPlanner(mpc_planner_config())
+    agile.reset(goals, np.zeros(6), thresholds=HEADLINE)
+    shipped.reset(goals, np.zeros(6), thresholds=HEADLINE)
+    traj, lim = agile.trajectory, cfg.limits
+    ref = traj.sample(np.arange(traj.t_start, traj.t_start + traj.duration, 0.005))
+    speed = np.linalg.norm(ref.vel[:, :2], axis=1)
+    assert speed.max() <= lim.v_max * 1.01 and np.linalg.norm(ref.acc[:, :2], axis=1).max() <= lim.a_max * 1.01
+    assert np.abs(ref.vel[:, 2]).max() <= lim.yaw_rate_max * 1.01
+    assert (speed * np.abs(ref.vel[:, 2])).max() <= cfg.turn_speed_product * 1.03
+    for i, goal in enumerate(goals):
+        at = traj.at_time(float(traj.segment_end_times[i]))
+        assert math.hypot(*(at.pos[:2] - goal[:2])) <= HEADLINE.xy - cfg.reach_xy_margin + 1e-6
+    n = len(goals)
+    assert traj.segment_end_times[n - 1] < shipped.trajectory.segment_end_times[n - 1] - 0.1

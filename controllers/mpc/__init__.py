@@ -11,7 +11,7 @@ bounds, friction-aware cone; all off by default).
 from smoothturn.kinematics import LegKinematics
 
 from ..base import register
-from .config import MPCControllerConfig, mpc_planner_config
+from .config import MPCControllerConfig, agile_config, agile_planner_config, mpc_planner_config
 from .controller import MPCController
 from .gait import GaitConfig, GaitScheduler
 from .robust import RobustConfig
@@ -21,12 +21,16 @@ from .swing import SwingConfig, raibert_foothold, swing_point
 
 register("mpc", MPCController, default=True)
 register("mpc-stop", lambda: MPCController(stop_and_go=True), default=True)
+# The reference that uses the task's slack and the trot's limits (:func:`agile_config`): closer to
+# SmoothTurn's times, not in the default comparison (it falls where `mpc` does not: docs/results.md).
+register("mpc-agile", lambda: MPCController(agile_config()))
 # The switches of :class:`RobustConfig` that need nothing told (online mass, motor-strength and friction
 # estimates, torque-limit-aware force bounds), the MPC solved every 10 ms (a push is answered sooner); not
 # in the default comparison.
 register("mpc-robust", lambda: MPCController(MPCControllerConfig(mpc_every=2, robust=RobustConfig(
     mass_estimate=True, strength_estimate=True, friction_estimate=True, torque_bounds=True))))
 
-__all__ = ["BatchedConvexMPC", "GaitConfig", "GaitScheduler", "LegKinematics", "MPCConfig", "MPCController",
+__all__ = ["BatchedConvexMPC", "agile_config", "agile_planner_config",
+           "GaitConfig", "GaitScheduler", "LegKinematics", "MPCConfig", "MPCController",
            "MPCControllerConfig", "RobustConfig", "SwingConfig", "build_qp_function", "condense_batch",
            "friction_pyramid", "mpc_planner_config", "raibert_foothold", "swing_point"]

@@ -1,7 +1,7 @@
 """Settings of the convex-MPC controller (:class:`.controller.MPCController`)."""
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 from smoothturn.planners import PlannerConfig, PlannerLimits
 
@@ -24,6 +24,29 @@ def mpc_planner_config() -> PlannerConfig:
     limits = PlannerLimits(v_max=3.0, a_max=5.0, j_max=30.0, yaw_rate_max=3.0, yaw_acc_max=8.0, yaw_jerk_max=48.0)
     return PlannerConfig(limits=limits, dt=0.025, horizon_steps=12, corner_speed_max=3.0, miss_grace=0.15,
                          run_out=1.0)
+
+
+def agile_planner_config() -> PlannerConfig:
+    """The reference planner of ``mpc-agile``: :func:`mpc_planner_config` passing each goal inside its
+    reach region (``reach_slack``: pass points within ε_xy − 0.14 m of the centre, pass yaws within
+    ε_θ − 0.26 rad of the goal's), a missed goal replanned through its centre while moving
+    (``miss_recovery="through"``), planar speed 3.3 m/s (about the trot's top speed: running
+    straight at 3.1–3.2 m/s the trunk pitches forward by ~0.2 rad), acceleration 8 m/s² and jerk
+    48 m/s³ (past the friction pyramid's μ g, which then limits the push-off; at 12 m/s² the MPC
+    pushed its base up to straight legs after sharp corners and fell), yaw rate 6 rad/s, yaw
+    acceleration 20 rad/s² and jerk 120 rad/s³, with planar speed × yaw rate at most 6 m·rad/s² (the
+    random tracks' short legs turn the heading far).
+    """
+    limits = PlannerLimits(v_max=3.3, a_max=8.0, j_max=48.0, yaw_rate_max=6.0, yaw_acc_max=20.0, yaw_jerk_max=120.0)
+    return replace(mpc_planner_config(), limits=limits, reach_slack=True, reach_xy_margin=0.14, reach_yaw_margin=0.26,
+                   miss_recovery="through", turn_speed_product=6.0)
+
+
+def agile_config(**overrides) -> MPCControllerConfig:
+    """``mpc-agile``'s config: :func:`agile_planner_config` on a friction pyramid with μ 0.6 (the
+    evaluation's lowest floor: MuJoCo's pyramid is the diamond, so forces inside it stay inside every
+    such floor's cone), with ``overrides`` (``MPCControllerConfig`` fields)."""
+    return MPCControllerConfig(**{"mpc": replace(MPCConfig(), mu=0.6), "planner": agile_planner_config(), **overrides})
 
 
 @dataclass(frozen=True)
