@@ -1,4 +1,5 @@
-"""Convex-MPC controllers for the Go2: ``mpc`` (ruckig lookahead planner) and ``mpc-stop`` (stop-and-go).
+"""Convex-MPC controllers for the Go2: ``mpc`` (ruckig lookahead planner), ``mpc-stop`` (stop-and-go),
+``mpc-agile`` (the lookahead through the reach regions at the trot's limits) and ``mpc-robust``.
 
 Submodules: :mod:`.srb` (the single-rigid-body condensed QP: its CasADi definition and the batched
 numpy condensing), :mod:`.solver` (B envs' QPs solved by proxsuite, with fallbacks), :mod:`.gait`
