@@ -4,7 +4,8 @@
     python benchmarks/bench_mpc_robust.py --episodes 8 --method off --method delay --axis latency=20
 
 Rows: the shipped MPC (``off``), each switch alone (``delay``: ``latency_s`` 0.02, the reference × 0.83 and the
-MPC solved every 10 ms; ``observer``; ``mass``: the mass estimate from the foot forces; ``strength``: the
+MPC solved every 10 ms; ``latency-estimate``: the latency measured at the feet's lift-offs, nothing told, the MPC
+every 10 ms; ``observer``; ``mass``: the mass estimate from the foot forces; ``strength``: the
 motor-strength estimate from the foot forces; ``friction-estimate``: the pyramid's μ lowered while the stance
 feet slide; ``every-10ms``: the MPC solved every 10 ms; ``torque``: torque-aware
 bounds and commands ÷ s with the motor strength s told: the cell's ``motor`` level, else 1; ``friction``: the
@@ -54,13 +55,14 @@ SWING_JOINT_KP = 20.0
 
 
 def _config(delay=False, observer=False, mass=False, torque=False, friction=False, axis="none",
-            joint_swing=0.0, strength=False, told=True, slip=False, mpc_every=None) -> MPCControllerConfig:
+            joint_swing=0.0, strength=False, told=True, slip=False, mpc_every=None,
+            latency_estimate=False) -> MPCControllerConfig:
     """The shipped ``MPCControllerConfig`` with the named switches on, for a cell of ``axis`` (the torque
     switch is told the motor strength: the cell's ``motor`` level, else 1)."""
     rc = RobustConfig(**(DELAY if delay else {}), observer=observer, mass_estimate=mass, torque_bounds=torque,
                       motor_strength=_motor(axis) if torque and told else 1.0, strength_estimate=strength,
                       friction_mu=FRICTION_MU if friction else 0.0, friction_estimate=slip,
-                      swing_joint_kp=joint_swing)
+                      swing_joint_kp=joint_swing, latency_estimate=latency_estimate)
     every = mpc_every or (DELAY_MPC_EVERY if delay else MPCControllerConfig.mpc_every)
     return MPCControllerConfig(robust=rc, mpc_every=every)
 
@@ -81,6 +83,8 @@ METHODS = {
     "strength": lambda axis: _config(strength=True),
     "friction-estimate": lambda axis: _config(slip=True),
     "every-10ms": lambda axis: _config(mpc_every=2),
+    #: the latency measured at the lift-offs (nothing told), the MPC every 10 ms
+    "latency-estimate": lambda axis: _config(latency_estimate=True, mpc_every=2),
     #: ``mpc-robust`` (controllers/mpc/__init__.py): the estimates and bounds that need nothing told, MPC every 10 ms
     "mpc-robust": lambda axis: _config(mass=True, torque=True, strength=True, told=False, slip=True, mpc_every=2),
 }
@@ -88,10 +92,11 @@ METHODS = {
 TARGETS = {"delay": ("latency=20",), "observer": ("payload=5", "motor=0.8", "push=1.5"), "mass": ("payload=5",),
            "torque": ("motor=0.8",), "strength": ("motor=0.8",), "friction-estimate": ("friction=0.4", "push=1.5"),
            "every-10ms": ("push=1.5", "latency=20"), "friction": ("friction=0.4",), "joint-swing": ("latency=20",),
-           "joint-swing-40": ("latency=20",), "joint-swing+delay": ("latency=20",)}
+           "joint-swing-40": ("latency=20",), "joint-swing+delay": ("latency=20",),
+           "latency-estimate": ("latency=20",)}
 #: the rows of the default table (``all``, the friction cone everywhere, only with ``--method all``)
-DEFAULT_METHODS = ("off", "delay", "observer", "mass", "strength", "torque", "friction", "friction-estimate",
-                   "all-but-friction", "mpc-robust")
+DEFAULT_METHODS = ("off", "delay", "latency-estimate", "observer", "mass", "strength", "torque", "friction",
+                   "friction-estimate", "all-but-friction", "mpc-robust")
 
 
 def run_cell(method: str, axis: str, episodes: int, seed: int) -> list[dict]:

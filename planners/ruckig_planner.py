@@ -403,6 +403,17 @@ class LookaheadPlanner:
         self.last_replan_reason = reason
         return True
 
+    def reconfigure(self, config: PlannerConfig, t: float) -> None:
+        """Plan on under ``config`` from the current plan's reference at ``t`` (its position, velocity and
+        acceleration: no jump) through the goals left; after the last goal the plan is kept."""
+        ref = self._require_plan().at_time(t)
+        self.config = config
+        if self.goal_index >= self.goals_w.shape[0]:
+            return
+        self.trajectory = self._plan(np.concatenate([ref.pos, ref.vel]), self.goal_index, t, ref.acc)
+        self.replan_count += 1
+        self.last_replan_reason = "reconfigure"
+
     def sample(self, t: float) -> Reference:
         """Reference at time ``t`` s: pos/vel/acc arrays of shape (3,)."""
         return self._require_plan().at_time(t)

@@ -10,6 +10,7 @@ from smoothturn import go2
 from smoothturn.controllers.mpc import BatchedConvexMPC, MPCController, MPCControllerConfig, condense_batch
 from smoothturn.controllers.mpc.robust import (
     DisturbanceObserver,
+    LatencyEstimator,
     MassEstimator,
     RobustConfig,
     SlipDetector,
@@ -397,3 +398,47 @@ def test_mpc_robust_runs_the_switches_that_need_nothing_told():
     assert (rc.latency_s, rc.motor_strength, rc.friction_mu, rc.reference_scale) == (0.0, 1.0, 0.0, 1.0)
     assert c.cfg.mpc_every == 2 and c.fingerprint() != make("mpc").fingerprint()
     assert c.strength is not None and c.slip is not None and c.weigher is not None
+
+
+def test_latency_estimator_times_lift_offs():
+    """Synthetic lift-offs of two robots whose feet unload 25 ms and 5 ms (one control step) after the
+    command: 20 ms and 0 once ``min_count`` are timed, 0 before; a foot already unloaded at its
+    lift-off's command is not timed."""
+    est = LatencyEstimator(window=8, min_count=4)
+    est.resize(2)
+    dt, lag_steps = 0.005, np.array([5, 1])
+    force = np.full((2, 4), 100.0)
+    force[:, 3] = 0.0  # leg 3 is in the air: its lift-offs are not timed
+    pending = np.full((2, 4), -1)
+    for n in range(200):
+        lifted = np.zeros((2, 4), dtype=bool)
+        if n % 20 == 0:  # every 0.1 s all four legs are sent into swing
+            lifted[:] = True
+        f = force.copy()
+        f[(pending >= 0) & (n - pending >= lag_steps[:, None])] = 0.0
+        est.update(np.full(2, n * dt), lifted, f)
+        pending = np.where(lifted, n, np.where(f == 0.0, -1, pending))
+        if n == 20:  # 3 legs × 1 lift-off timed: not yet min_count
+            np.testing.assert_array_equal(est.estimate, 0.0)
+    np.testing.assert_allclose(est.estimate, [0.020, 0.0], atol=1e-9)
+    assert est.count.tolist() == [30, 30]  # 10 lift-offs × the 3 loaded legs
+
+
+@pytest.mark.parametrize("latency_ms", [0, 20])
+def test_latency_estimate_reads_the_evaluations_latency(latency_ms):
+    """On 90ccw under the evaluation's ``latency`` layer (half on the state read, half on the command),
+    1.5 s, 4 episodes: the estimate is the layer's latency within two control steps, and an env measured
+    at 20 ms replans its reference under the latency turn bound."""
+    from smoothturn.eval.episode import EpisodeBatch
+    from smoothturn.eval.perturb import Perturbation
+    from smoothturn.task import Thresholds
+    from smoothturn.tracks import paper_track
+
+    c = MPCController(MPCControllerConfig(mpc_every=2, robust=RobustConfig(latency_estimate=True)))
+    p = Perturbation.parse(f"latency={latency_ms}") if latency_ms else None
+    EpisodeBatch(c, paper_track("90ccw"), Thresholds.parse("0.2,30,0.5,60"), range(4), 7, 1.5,
+                 perturbation=p).run()
+    np.testing.assert_allclose(c.latency.estimate, latency_ms / 1000, atol=0.010 + 1e-9)
+    assert (c.latency_adapted == (latency_ms > 0)).all()
+    if latency_ms:
+        assert all(pl.config.turn_speed_product == c.cfg.robust.latency_turn_speed_product for pl in c.planners)

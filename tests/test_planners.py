@@ -538,3 +538,28 @@ def test_sample_at_a_pass_time_is_the_pass_state(name):
     for i, t in enumerate(traj.segment_end_times[:-1]):
         ref = traj.at_time(float(t))
         np.testing.assert_allclose(ref.vel[:2], traj.pass_velocities_w[i], atol=1e-6)
+
+
+def test_reconfigure_plans_on_from_the_reference_under_the_new_limits():
+    """``reconfigure`` mid-track: the new plan starts at the old plan's reference (position, velocity),
+    keeps the new config's speed × yaw-rate bound, still passes the goals left, and is slower than the old."""
+    cfg = mpc_planner_config()
+    goals = TRACKS["150zigzag"]
+    planner = LookaheadPlanner(cfg)
+    planner.reset(goals, START)
+    old = planner.trajectory
+    t = 0.6
+    before = old.at_time(t)
+    slow = replace_cfg(cfg, turn_speed_product=2.0)
+    planner.reconfigure(slow, t)
+    new = planner.trajectory
+    assert planner.config is slow and planner.last_replan_reason == "reconfigure"
+    after = new.at_time(t)
+    np.testing.assert_allclose(after.pos, before.pos, atol=1e-6)
+    np.testing.assert_allclose(after.vel, before.vel, atol=1e-6)
+    times = np.arange(t, new.t_start + new.duration, 0.005)
+    ref = new.sample(times)
+    assert (np.linalg.norm(ref.vel[:, :2], axis=1) * np.abs(ref.vel[:, 2])).max() <= 2.0 * 1.03
+    for tg, g in zip(new.segment_end_times, goals, strict=False):
+        assert np.linalg.norm(new.at_time(tg).pos[:2] - g[:2]) < 1e-6
+    assert new.t_start + new.duration > old.t_start + old.duration

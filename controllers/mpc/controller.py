@@ -59,6 +59,7 @@ from .gait import GaitScheduler
 from .horizon import horizon_reference
 from .robust import (
     DisturbanceObserver,
+    LatencyEstimator,
     MassEstimator,
     RobustConfig,
     SlipDetector,
@@ -125,6 +126,10 @@ class MPCController(Controller):
         self.weigher = MassEstimator(self.mass, rob.mass_time_constant) if rob.mass_estimate else None
         self.strength = StrengthEstimator(rob.strength_time_constant) if rob.strength_estimate else None
         self.slip = SlipDetector(mpc_cfg.mu, rob) if rob.friction_estimate else None
+        self.latency = LatencyEstimator() if rob.latency_estimate else None
+        #: the reference of an env whose latency is measured (:meth:`_adapt_to_latency`)
+        self.latency_planner_cfg = replace(self.planner_cfg, turn_speed_product=min(
+            self.planner_cfg.turn_speed_product, rob.latency_turn_speed_product))
         self.gait = GaitScheduler(cfg.gait)
         self._shared_planner = planner
         self.planners: list = []
@@ -151,7 +156,8 @@ class MPCController(Controller):
         self.planners = [self._shared_planner] * B
         self.sent_fz = np.zeros((B, 4))  # the stance forces' z sent on the last step, after ÷ strength [N]
         self.sent_ratio = np.zeros((B, 4))  # their (|f_x| + |f_y|) / f_z
-        for est in (self.observer, self.weigher, self.strength, self.slip):
+        self.latency_adapted = np.zeros(B, dtype=bool)
+        for est in (self.observer, self.weigher, self.strength, self.slip, self.latency):
             if est is not None:
                 est.resize(B)
 
@@ -178,7 +184,8 @@ class MPCController(Controller):
             self.counters[k][ids] = 0
         self.sent_fz[ids] = 0.0
         self.sent_ratio[ids] = 0.0
-        for est in (self.observer, self.weigher, self.strength, self.slip):
+        self.latency_adapted[ids] = False
+        for est in (self.observer, self.weigher, self.strength, self.slip, self.latency):
             if est is not None:
                 est.reset(ids)
         for counter in (self.mpc.fail_count, self.mpc.fallback_shift_count, self.mpc.fallback_static_count,
@@ -289,8 +296,10 @@ class MPCController(Controller):
 
     def _act(self, state: RobotState, commands: Commands | None):
         cfg = self.cfg
-        if cfg.robust.latency_s > 0:  # act on the state at the time the command takes effect
-            state = predict_state(state, cfg.robust.latency_s)
+        t_read = state.time
+        ahead = cfg.robust.latency_s + (0.0 if self.latency is None else self.latency.estimate)
+        if np.any(ahead > 0):  # act on the state at the time the command takes effect
+            state = predict_state(state, ahead)
         t = state.time
         if self.weigher is not None:
             self.weigher.update(t, state.foot_force, state.base_lin_vel_w[:, 2])
@@ -307,6 +316,9 @@ class MPCController(Controller):
 
         # ---- MPC ticks: reference, gait mode
         tick = live & ((self.calls % cfg.mpc_every == 0) | ~self.has_forces)
+        if self.latency is not None:
+            self._adapt_to_latency(np.flatnonzero(tick & (self.latency.estimate >= cfg.robust.latency_turn_from)
+                                                  & ~self.latency_adapted), t)
         envs = np.flatnonzero(tick)
         if envs.size:
             self._reference(envs, state, commands)
@@ -328,6 +340,8 @@ class MPCController(Controller):
         lift = self.was_stance & ~stance
         self.swing_start[lift] = kin.feet_w[lift]
         self.was_stance = stance.copy()
+        if self.latency is not None:
+            self.latency.update(t_read, lift, state.foot_force)
         yaw = rpy_from_matrix(kin.R)[:, 2]
         prog = self.gait.swing_progress()
         t_sw = self.gait.swing_duration()
@@ -360,6 +374,20 @@ class MPCController(Controller):
         out_ok = np.isfinite(tau).all(1) & np.isfinite(dq_des).all(1) & np.isfinite(q_des).all(1)
         self.counters["controller_errors"][finite & ~out_ok] += 1
         return tau, dq_des, kd, q_des, kp, live & out_ok
+
+    def _adapt_to_latency(self, envs: np.ndarray, t: np.ndarray) -> None:
+        """Replan ``envs``, whose latency is now measured, under ``latency_planner_cfg`` (once per episode)."""
+        self.latency_adapted[envs] = True
+        for e in envs:
+            planner = self.planners[e]
+            if self.holding[e] or planner is None or planner is self._shared_planner:
+                continue
+            try:
+                planner.reconfigure(self.latency_planner_cfg, float(t[e]))
+            except Exception:  # noqa: BLE001 — this env holds its pose from now on
+                self.counters["planner_errors"][e] += 1
+                self.holding[e] = True
+                self.ref_hold[e] = self.ref_pos[e, 0]
 
     def _joint_commands(self, t: np.ndarray, kin, stance: np.ndarray, prog: np.ndarray, t_sw: np.ndarray,
                         joint_pos: np.ndarray):

@@ -1,4 +1,4 @@
-"""What makes the convex MPC hold a robot that is not the nominal one: four switches of :class:`RobustConfig`.
+"""What makes the convex MPC hold a robot that is not the nominal one: the switches of :class:`RobustConfig`.
 
 Each is off by default (the shipped MPC) and can be switched on alone:
 
@@ -9,6 +9,13 @@ Each is off by default (the shipped MPC) and can be switched on alone:
   slower (:func:`robust_planner`): at 20 ms the shipped limits leave no margin. Solving the MPC more
   often helps as much (``MPCControllerConfig.mpc_every`` 2, every 10 ms: on 150zigzag at 20 ms, 8
   episodes, 4 fell at the shipped 25 ms and none at 10 ms, reference × 0.83 in both);
+* **latency estimate** (``latency_estimate``): :class:`LatencyEstimator` times each lift-off from the
+  command to the first state that reads the foot unloaded; the median lag less the robot's own (one
+  control step) is each env's latency, added to ``latency_s`` in the prediction above. An env measured
+  at ``latency_turn_from`` or more replans its reference with planar speed × yaw rate at most
+  ``latency_turn_speed_product``: with 20 ms told, the shipped reference fell at 150zigzag's reversals
+  and the bound at 3 held them, but on a robot without latency the same bound costs 19 % on 150zigzag,
+  so an env measured below ``latency_turn_from`` keeps the shipped reference;
 * **disturbance observer** (``observer``): :class:`DisturbanceObserver` low-passes the gap between
   the measured trunk accelerations (linear and angular, world frame) and the SRB model's under the
   forces sent; the MPC's dynamics carry the estimate as a constant acceleration
@@ -106,6 +113,12 @@ class RobustConfig:
     #: swing legs tracked by the motors' joint PD at this stiffness [N·m/rad] instead of the Cartesian PD
     #: in the torque command (0: off); the damping is ``SwingConfig.joint_kd``
     swing_joint_kp: float = 0.0
+    #: latency estimate (:class:`LatencyEstimator`): the state is predicted over ``latency_s`` plus each
+    #: env's measured sensing-to-actuation latency, and an env measured at ``latency_turn_from`` [s] or
+    #: more replans with planar speed × yaw rate at most ``latency_turn_speed_product`` [m·rad/s²]
+    latency_estimate: bool = False
+    latency_turn_from: float = 0.0075
+    latency_turn_speed_product: float = 3.0
 
     def __post_init__(self):
         if not (self.latency_s >= 0 and math.isfinite(self.latency_s)):
@@ -139,9 +152,10 @@ def srb_accelerations(mass: float, inertia_b: np.ndarray, R: np.ndarray, r: np.n
     return ang, lin
 
 
-def predict_state(state: RobotState, ahead: float) -> RobotState:
-    """``state`` as the controller takes it ``ahead`` seconds on (delay compensation): the clock advanced
-    and the joints moved on at their measured velocities; the trunk's state as measured.
+def predict_state(state: RobotState, ahead) -> RobotState:
+    """``state`` as the controller takes it ``ahead`` seconds on (a float or one per env; delay
+    compensation): the clock advanced and the joints moved on at their measured velocities; the
+    trunk's state as measured.
 
     The joints carry the legs' fast loops (swing tracking, touch-down) and the schedule the clock;
     the trunk is left as read: moving it on too, at its measured velocities or by the SRB model
@@ -149,7 +163,8 @@ def predict_state(state: RobotState, ahead: float) -> RobotState:
     against none, reference scaled 0.83; the model's roll rate 20 ms on missed the measured by ~2.5×
     more than holding it did: the MPC's inertia is deliberately small).
     """
-    return replace(state, time=state.time + ahead, joint_pos=state.joint_pos + state.joint_vel * ahead)
+    a = np.broadcast_to(np.asarray(ahead, dtype=float), state.time.shape)
+    return replace(state, time=state.time + a, joint_pos=state.joint_pos + state.joint_vel * a[:, None])
 
 
 class DisturbanceObserver:
@@ -245,6 +260,58 @@ class MassEstimator:
         self.accel += gain * (a - self.accel)
         self.last_vz, self.last_time = vz.copy(), time.copy()
         self.primed[:] = True
+
+
+class LatencyEstimator:
+    """Each of B robots' sensing-to-actuation latency, timed at its feet's lift-offs.
+
+    :meth:`update` every control step with the time of the state read, its feet's measured normal
+    forces and the legs this step's command sends into swing: a lift-off whose foot the state reads
+    loaded (above ``LOADED`` N) is timed until a later state reads it unloaded (below ``UNLOADED``
+    N). The lag holds the latency (the command reaches the motors late, and its effect is read late)
+    plus the legs' own lag, ``NOMINAL_LAG`` on the robot without latency (one control step).
+    ``estimate (B,)`` [s]: the median of the last ``window`` lags less that, in whole control steps,
+    clipped to [0, ``MAX_LATENCY``]; 0 until ``min_count`` lift-offs are timed. Under a latency single
+    lags spread widely (from 5 to 40 ms at 20 ms: a foot also unloads before its lift-off takes effect,
+    or stays loaded past it); their median reads the evaluation's 20 ms as 20–30 ms after 1.5 s.
+    """
+
+    LOADED, UNLOADED = 30.0, 5.0
+    NOMINAL_LAG = 0.005
+    MAX_LATENCY = 0.04
+
+    def __init__(self, window: int = 32, min_count: int = 8):
+        self.window, self.min_count = int(window), int(min_count)
+        self.resize(1)
+
+    def resize(self, B: int) -> None:
+        self.lags = np.full((B, self.window), np.nan)  # ring of the last lags [s]
+        self.count = np.zeros(B, dtype=int)
+        self.t_cmd = np.full((B, 4), np.nan)  # when the pending lift-off was commanded (nan: none)
+        self.estimate = np.zeros(B)
+
+    def reset(self, ids) -> None:
+        self.lags[ids] = np.nan
+        self.count[ids] = 0
+        self.t_cmd[ids] = np.nan
+        self.estimate[ids] = 0.0
+
+    def update(self, time: np.ndarray, lifted: np.ndarray, foot_force: np.ndarray) -> None:
+        """``time (B,)`` of the state read now, its feet's normal forces ``(B, 4)``; ``lifted (B, 4)``: the
+        legs this step's command sends into swing."""
+        lag = time[:, None] - self.t_cmd
+        done = np.isfinite(lag) & (foot_force < self.UNLOADED)
+        self.t_cmd[done | (lag > 2 * self.MAX_LATENCY)] = np.nan
+        for b, leg in zip(*np.nonzero(done), strict=True):
+            self.lags[b, self.count[b] % self.window] = lag[b, leg]
+            self.count[b] += 1
+        start = lifted & (foot_force > self.LOADED)
+        self.t_cmd = np.where(start, time[:, None], self.t_cmd)
+        ready = self.count >= self.min_count
+        if ready.any():
+            med = np.nanmedian(self.lags[ready], axis=1)
+            step = self.NOMINAL_LAG  # in whole control steps: the lags are, and a jittering estimate jitters the clock
+            self.estimate[ready] = np.clip(np.round((med - self.NOMINAL_LAG) / step) * step, 0.0, self.MAX_LATENCY)
 
 
 class StrengthEstimator:
