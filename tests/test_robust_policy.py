@@ -34,6 +34,7 @@ def test_robust_policy_was_trained_past_the_motor_and_push_levels_from_the_shipp
     # its recipe file gives the ranges it was trained with
     recipe = read_config(str(Path(__file__).resolve().parents[1] / "configs" / "smoothturn_robust.toml"))
     assert recipe["env"]["perturb"] and all(env["perturb"][k] == v for k, v in recipe["env"]["perturb"].items())
+    assert env["rewards"]["progress"]["weight"] == recipe["env"]["rewards"]["progress"]
 
 
 @pytest.mark.slow
