@@ -330,8 +330,9 @@ def test_switches_change_the_fingerprint_and_off_keeps_it(ctrl):
     prints = {MPCController(MPCControllerConfig(robust=rc)).fingerprint()
               for rc in (RobustConfig(latency_s=0.02), RobustConfig(observer=True),
                          RobustConfig(torque_bounds=True), RobustConfig(friction_mu=0.3),
-                         RobustConfig(strength_estimate=True), RobustConfig(friction_estimate=True))}
-    assert len(prints) == 6 and ctrl.fingerprint() not in prints
+                         RobustConfig(strength_estimate=True), RobustConfig(friction_estimate=True),
+                         RobustConfig(latency_estimate=True))}
+    assert len(prints) == 7 and ctrl.fingerprint() not in prints
     assert MPCController(MPCControllerConfig(robust=RobustConfig())).fingerprint() == ctrl.fingerprint()
     with pytest.raises(ValueError, match="latency_s"):
         RobustConfig(latency_s=-0.01)
@@ -339,6 +340,10 @@ def test_switches_change_the_fingerprint_and_off_keeps_it(ctrl):
         RobustConfig(slip_time_constant=0.0)
     with pytest.raises(ValueError, match="friction_slip_margin"):
         RobustConfig(friction_slip_margin=1.5)
+    with pytest.raises(ValueError, match="latency_turn_speed_product"):
+        RobustConfig(latency_estimate=True, latency_turn_speed_product=0.0)
+    with pytest.raises(ValueError, match="latency_turn_from"):
+        RobustConfig(latency_turn_from=float("nan"))
 
 
 def test_known_motor_strength_divides_the_commands():

@@ -36,10 +36,10 @@ The planner is :class:`smoothturn.planners.LookaheadPlanner` (``mpc``) or
 All are counted per env in :meth:`MPCController.episode_events`.
 
 ``MPCControllerConfig.robust`` (:mod:`.robust`, all off by default) adds delay compensation (the state
-taken ``latency_s`` ahead), a disturbance observer in the QP's dynamics, online estimates of the mass,
-the motor strength (commands ÷ it) and the floor's friction (each env's pyramid μ), torque-aware force
-bounds (and commands ÷ a known motor strength) and a conservative friction cone with the reference slowed
-to it.
+taken ``latency_s`` ahead, or as far as the latency measured at the feet's lift-offs), a disturbance
+observer in the QP's dynamics, online estimates of the mass, the motor strength (commands ÷ it) and the
+floor's friction (each env's pyramid μ), torque-aware force bounds (and commands ÷ a known motor
+strength) and a conservative friction cone with the reference slowed to it.
 """
 from __future__ import annotations
 

@@ -129,6 +129,11 @@ class RobustConfig:
             raise ValueError(f"RobustConfig.reference_scale must be in (0, 1], got {self.reference_scale!r}")
         if not self.friction_mu >= 0:
             raise ValueError(f"RobustConfig.friction_mu must be >= 0, got {self.friction_mu!r}")
+        if not (self.latency_turn_from >= 0 and math.isfinite(self.latency_turn_from)):
+            raise ValueError(f"RobustConfig.latency_turn_from must be finite and >= 0, got {self.latency_turn_from!r}")
+        if not self.latency_turn_speed_product > 0:
+            raise ValueError("RobustConfig.latency_turn_speed_product must be > 0, "
+                             f"got {self.latency_turn_speed_product!r}")
         if not (self.swing_joint_kp >= 0 and math.isfinite(self.swing_joint_kp)):
             raise ValueError(f"RobustConfig.swing_joint_kp must be finite and >= 0, got {self.swing_joint_kp!r}")
         for name in ("strength_time_constant", "slip_time_constant", "friction_mu_min", "friction_drop_rate"):
