@@ -285,7 +285,7 @@ class LookaheadPlanner:
         self.goal_index = 0
         #: number of replans since :meth:`reset` (the initial plan is not counted).
         self.replan_count = 0
-        #: why the last replan happened: None, "goal_index", "tracking_error" or "missed_goal".
+        #: why the last replan happened: None, "goal_index", "tracking_error", "missed_goal" or "reconfigure".
         self.last_replan_reason: str | None = None
         #: goals missed at their pass time since :meth:`reset` (each replanned as ``miss_recovery`` says)
         self.miss_count = 0
