@@ -4,17 +4,17 @@
     python benchmarks/bench_mpc_robust.py --episodes 8 --method off --method delay --axis latency=20
 
 Rows: the shipped MPC (``off``), each switch alone (``delay``: ``latency_s`` 0.02, the reference × 0.83 and the
-MPC solved every 10 ms; ``latency-estimate``: the latency measured at the feet's lift-offs, nothing told, the MPC
-every 10 ms; ``observer``; ``mass``: the mass estimate from the foot forces; ``strength``: the
-motor-strength estimate from the foot forces; ``friction-estimate``: the pyramid's μ lowered while the stance
-feet slide; ``every-10ms``: the MPC solved every 10 ms; ``torque``: torque-aware
+MPC solved every 10 ms; ``latency-estimate``: the latency measured at the feet's lift-offs, nothing told, a
+cautious start (limits × 0.8) until measured, the MPC every 10 ms; ``observer``; ``mass``: the mass estimate from
+the foot forces; ``strength``: the motor-strength estimate from the foot forces; ``friction-estimate``: the
+pyramid's μ lowered while the stance feet slide; ``every-10ms``: the MPC solved every 10 ms; ``torque``: torque-aware
 bounds and commands ÷ s with the motor strength s told: the cell's ``motor`` level, else 1; ``friction``: the
 cone's μ 0.22, 0.55 × the worst floor at 0.4 × friction, and the planner's limits with it; ``joint-swing``: swing
 legs tracked by the motors' joint PD, 20 N·m/rad (``joint-swing-40``: 40), with ``--method`` only, alone or with
 ``delay``), and combined
 (``all-but-friction``: all but the friction cone; ``all``: the five, only with ``--method all``; ``mpc-robust``:
-the shipped controller of that name: the mass, motor-strength and friction estimates, the torque bounds, nothing
-told, the MPC every 10 ms).
+the shipped controller of that name: the mass, motor-strength, friction and latency estimates, the torque
+bounds, nothing told, the MPC every 10 ms).
 Columns: the
 unperturbed evaluation and each stress level of issue #37 (latency 20 ms, motors 0.8 ×, payload 5 kg,
 push 1.5 m/s, friction 0.4 ×), on 90ccw and 150zigzag at (0.2 m, 30°)(0.5 m, 60°), seed 7: FR / SR [%] and
@@ -30,6 +30,7 @@ import json
 import time
 from concurrent.futures import ProcessPoolExecutor
 
+from smoothturn.controllers import make
 from smoothturn.controllers.mpc import MPCController, MPCControllerConfig, RobustConfig
 
 TRACKS = ("90ccw", "150zigzag")
@@ -56,13 +57,14 @@ SWING_JOINT_KP = 20.0
 
 def _config(delay=False, observer=False, mass=False, torque=False, friction=False, axis="none",
             joint_swing=0.0, strength=False, told=True, slip=False, mpc_every=None,
-            latency_estimate=False) -> MPCControllerConfig:
+            latency_estimate=False, latency_reference_scale=1.0) -> MPCControllerConfig:
     """The shipped ``MPCControllerConfig`` with the named switches on, for a cell of ``axis`` (the torque
     switch is told the motor strength: the cell's ``motor`` level, else 1)."""
     rc = RobustConfig(**(DELAY if delay else {}), observer=observer, mass_estimate=mass, torque_bounds=torque,
                       motor_strength=_motor(axis) if torque and told else 1.0, strength_estimate=strength,
                       friction_mu=FRICTION_MU if friction else 0.0, friction_estimate=slip,
-                      swing_joint_kp=joint_swing, latency_estimate=latency_estimate)
+                      swing_joint_kp=joint_swing, latency_estimate=latency_estimate,
+                      latency_reference_scale=latency_reference_scale)
     every = mpc_every or (DELAY_MPC_EVERY if delay else MPCControllerConfig.mpc_every)
     return MPCControllerConfig(robust=rc, mpc_every=every)
 
@@ -83,10 +85,12 @@ METHODS = {
     "strength": lambda axis: _config(strength=True),
     "friction-estimate": lambda axis: _config(slip=True),
     "every-10ms": lambda axis: _config(mpc_every=2),
-    #: the latency measured at the lift-offs (nothing told), the MPC every 10 ms
-    "latency-estimate": lambda axis: _config(latency_estimate=True, mpc_every=2),
-    #: ``mpc-robust`` (controllers/mpc/__init__.py): the estimates and bounds that need nothing told, MPC every 10 ms
-    "mpc-robust": lambda axis: _config(mass=True, torque=True, strength=True, told=False, slip=True, mpc_every=2),
+    #: the latency measured at the lift-offs (nothing told), the cautious start's limits × 0.8 as in
+    #: ``mpc-robust``, the MPC every 10 ms
+    "latency-estimate": lambda axis: _config(latency_estimate=True, latency_reference_scale=0.8, mpc_every=2),
+    #: ``mpc-robust`` as registered (controllers/mpc/__init__.py): the estimates and bounds that need nothing
+    #: told, MPC every 10 ms
+    "mpc-robust": lambda axis: make("mpc-robust").cfg,
 }
 #: the axes each switch alone is measured on (besides the unperturbed column) without ``--full``
 TARGETS = {"delay": ("latency=20",), "observer": ("payload=5", "motor=0.8", "push=1.5"), "mass": ("payload=5",),

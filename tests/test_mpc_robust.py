@@ -344,6 +344,8 @@ def test_switches_change_the_fingerprint_and_off_keeps_it(ctrl):
         RobustConfig(latency_estimate=True, latency_turn_speed_product=0.0)
     with pytest.raises(ValueError, match="latency_turn_from"):
         RobustConfig(latency_turn_from=float("nan"))
+    with pytest.raises(ValueError, match="latency_reference_scale"):
+        RobustConfig(latency_estimate=True, latency_reference_scale=0.0)
 
 
 def test_known_motor_strength_divides_the_commands():
@@ -393,8 +395,9 @@ def test_joint_swing_puts_the_swing_feedback_in_the_motors_pd():
 
 
 def test_mpc_robust_runs_the_switches_that_need_nothing_told():
-    """``mpc-robust``: the mass, motor-strength and friction estimates and the torque bounds at nominal strength,
-    the MPC every 10 ms; no latency, strength or μ told; its own identity (cache key) apart from ``mpc``'s."""
+    """``mpc-robust``: the mass, motor-strength, friction and latency estimates and the torque bounds at nominal
+    strength, the MPC every 10 ms; no latency, strength or μ told; its own identity (cache key) apart from
+    ``mpc``'s."""
     from smoothturn.controllers.base import make
 
     c = make("mpc-robust")
@@ -402,7 +405,8 @@ def test_mpc_robust_runs_the_switches_that_need_nothing_told():
     assert rc.mass_estimate and rc.strength_estimate and rc.friction_estimate and rc.torque_bounds
     assert (rc.latency_s, rc.motor_strength, rc.friction_mu, rc.reference_scale) == (0.0, 1.0, 0.0, 1.0)
     assert c.cfg.mpc_every == 2 and c.fingerprint() != make("mpc").fingerprint()
-    assert c.strength is not None and c.slip is not None and c.weigher is not None
+    assert c.strength is not None and c.slip is not None and c.weigher is not None and c.latency is not None
+    assert rc.latency_estimate and 0 < rc.latency_reference_scale < 1
 
 
 def test_latency_estimator_times_lift_offs():
@@ -432,18 +436,34 @@ def test_latency_estimator_times_lift_offs():
 @pytest.mark.parametrize("latency_ms", [0, 20])
 def test_latency_estimate_reads_the_evaluations_latency(latency_ms):
     """On 90ccw under the evaluation's ``latency`` layer (half on the state read, half on the command),
-    1.5 s, 4 episodes: the estimate is the layer's latency within two control steps, and an env measured
-    at 20 ms replans its reference under the latency turn bound."""
+    1.5 s, 4 episodes: every env starts on the cautious reference (limits × ``latency_reference_scale``,
+    the latency turn bound), its estimate is the layer's latency within two control steps, and an env
+    measured at 0 replans on the nominal reference while one measured at 20 ms keeps the cautious one."""
     from smoothturn.eval.episode import EpisodeBatch
     from smoothturn.eval.perturb import Perturbation
     from smoothturn.task import Thresholds
     from smoothturn.tracks import paper_track
 
-    c = MPCController(MPCControllerConfig(mpc_every=2, robust=RobustConfig(latency_estimate=True)))
+    rob = RobustConfig(latency_estimate=True, latency_reference_scale=0.8)
+    c = MPCController(MPCControllerConfig(mpc_every=2, robust=rob))
+    lim, cautious = c.planner_cfg.limits, c.latency_planner_cfg
+    assert cautious.limits.v_max == pytest.approx(0.8 * lim.v_max)
+    assert cautious.limits.a_max == pytest.approx(0.8 * lim.a_max)
+    assert cautious.turn_speed_product == rob.latency_turn_speed_product
+    before = []
+    settle = c._settle_latency
+
+    def record(envs, t):
+        if not before:
+            before.extend(pl.config for pl in c.planners)
+        settle(envs, t)
+
+    c._settle_latency = record
     p = Perturbation.parse(f"latency={latency_ms}") if latency_ms else None
     EpisodeBatch(c, paper_track("90ccw"), Thresholds.parse("0.2,30,0.5,60"), range(4), 7, 1.5,
                  perturbation=p).run()
+    assert before == [cautious] * 4
     np.testing.assert_allclose(c.latency.estimate, latency_ms / 1000, atol=0.010 + 1e-9)
+    assert c.latency_settled.all()
     assert (c.latency_adapted == (latency_ms > 0)).all()
-    if latency_ms:
-        assert all(pl.config.turn_speed_product == c.cfg.robust.latency_turn_speed_product for pl in c.planners)
+    assert all(pl.config == (cautious if latency_ms else c.planner_cfg) for pl in c.planners)

@@ -25,11 +25,12 @@ register("mpc-stop", lambda: MPCController(stop_and_go=True), default=True)
 # The reference that uses the task's slack and the trot's limits (:func:`agile_config`): closer to
 # SmoothTurn's times, not in the default comparison (it falls where `mpc` does not: docs/results.md).
 register("mpc-agile", lambda: MPCController(agile_config()))
-# The switches of :class:`RobustConfig` that need nothing told (online mass, motor-strength and friction
-# estimates, torque-limit-aware force bounds), the MPC solved every 10 ms (a push is answered sooner); not
-# in the default comparison.
+# The switches of :class:`RobustConfig` that need nothing told (online mass, motor-strength, friction and
+# latency estimates, torque-limit-aware force bounds), the MPC solved every 10 ms (a push is answered
+# sooner); not in the default comparison.
 register("mpc-robust", lambda: MPCController(MPCControllerConfig(mpc_every=2, robust=RobustConfig(
-    mass_estimate=True, strength_estimate=True, friction_estimate=True, torque_bounds=True))))
+    mass_estimate=True, strength_estimate=True, friction_estimate=True, torque_bounds=True,
+    latency_estimate=True, latency_reference_scale=0.8))))
 
 __all__ = ["BatchedConvexMPC", "agile_config", "agile_planner_config",
            "GaitConfig", "GaitScheduler", "LegKinematics", "MPCConfig", "MPCController",

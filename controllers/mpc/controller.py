@@ -127,9 +127,12 @@ class MPCController(Controller):
         self.strength = StrengthEstimator(rob.strength_time_constant) if rob.strength_estimate else None
         self.slip = SlipDetector(mpc_cfg.mu, rob) if rob.friction_estimate else None
         self.latency = LatencyEstimator() if rob.latency_estimate else None
-        #: the reference of an env whose latency is measured (:meth:`_adapt_to_latency`)
-        self.latency_planner_cfg = replace(self.planner_cfg, turn_speed_product=min(
-            self.planner_cfg.turn_speed_product, rob.latency_turn_speed_product))
+        #: the reference of an env until its latency is measured, and after if measured at
+        #: ``latency_turn_from`` or more (:meth:`_settle_latency`)
+        lat_cfg = robust_planner(cfg.planner, replace(rob, reference_scale=rob.reference_scale
+                                                      * rob.latency_reference_scale), cfg.mpc.mu)
+        self.latency_planner_cfg = replace(lat_cfg, turn_speed_product=min(
+            lat_cfg.turn_speed_product, rob.latency_turn_speed_product))
         self.gait = GaitScheduler(cfg.gait)
         self._shared_planner = planner
         self.planners: list = []
@@ -156,13 +159,14 @@ class MPCController(Controller):
         self.planners = [self._shared_planner] * B
         self.sent_fz = np.zeros((B, 4))  # the stance forces' z sent on the last step, after ÷ strength [N]
         self.sent_ratio = np.zeros((B, 4))  # their (|f_x| + |f_y|) / f_z
-        self.latency_adapted = np.zeros(B, dtype=bool)
+        self.latency_adapted = np.zeros(B, dtype=bool)  # on latency_planner_cfg
+        self.latency_settled = np.zeros(B, dtype=bool)  # its latency measured, its reference chosen
         for est in (self.observer, self.weigher, self.strength, self.slip, self.latency):
             if est is not None:
                 est.resize(B)
 
-    def _make_planner(self) -> LookaheadPlanner:
-        return StopAndGoPlanner(self.planner_cfg) if self.stop_and_go else LookaheadPlanner(self.planner_cfg)
+    def _make_planner(self, config) -> LookaheadPlanner:
+        return StopAndGoPlanner(config) if self.stop_and_go else LookaheadPlanner(config)
 
     # ----------------------------------------------------------------- reset
     def reset(self, env_ids, commands: Commands, state: RobotState) -> None:
@@ -184,7 +188,8 @@ class MPCController(Controller):
             self.counters[k][ids] = 0
         self.sent_fz[ids] = 0.0
         self.sent_ratio[ids] = 0.0
-        self.latency_adapted[ids] = False
+        self.latency_adapted[ids] = self.latency is not None
+        self.latency_settled[ids] = False
         for est in (self.observer, self.weigher, self.strength, self.slip, self.latency):
             if est is not None:
                 est.reset(ids)
@@ -196,7 +201,8 @@ class MPCController(Controller):
             if self._shared_planner is not None:
                 self.planners[e] = self._shared_planner
                 continue
-            self.planners[e] = self._make_planner()
+            self.planners[e] = self._make_planner(self.latency_planner_cfg if self.latency_adapted[e]
+                                                  else self.planner_cfg)
             n = int(commands.num_goals[e])
             try:
                 goals = np.asarray(commands.goals_w[e, :n], dtype=float)
@@ -317,8 +323,7 @@ class MPCController(Controller):
         # ---- MPC ticks: reference, gait mode
         tick = live & ((self.calls % cfg.mpc_every == 0) | ~self.has_forces)
         if self.latency is not None:
-            self._adapt_to_latency(np.flatnonzero(tick & (self.latency.estimate >= cfg.robust.latency_turn_from)
-                                                  & ~self.latency_adapted), t)
+            self._settle_latency(np.flatnonzero(tick & self.latency.measured & ~self.latency_settled), t)
         envs = np.flatnonzero(tick)
         if envs.size:
             self._reference(envs, state, commands)
@@ -375,15 +380,19 @@ class MPCController(Controller):
         self.counters["controller_errors"][finite & ~out_ok] += 1
         return tau, dq_des, kd, q_des, kp, live & out_ok
 
-    def _adapt_to_latency(self, envs: np.ndarray, t: np.ndarray) -> None:
-        """Replan ``envs``, whose latency is now measured, under ``latency_planner_cfg`` (once per episode)."""
-        self.latency_adapted[envs] = True
-        for e in envs:
+    def _settle_latency(self, envs: np.ndarray, t: np.ndarray) -> None:
+        """``envs``' latency is now measured: those below ``latency_turn_from`` replan on the nominal
+        reference, the others keep ``latency_planner_cfg`` (once per episode)."""
+        assert self.latency is not None
+        self.latency_settled[envs] = True
+        nominal = envs[self.latency.estimate[envs] < self.cfg.robust.latency_turn_from]
+        self.latency_adapted[nominal] = False
+        for e in nominal:
             planner = self.planners[e]
             if self.holding[e] or planner is None or planner is self._shared_planner:
                 continue
             try:
-                planner.reconfigure(self.latency_planner_cfg, float(t[e]))
+                planner.reconfigure(self.planner_cfg, float(t[e]))
             except Exception:  # noqa: BLE001 — this env holds its pose from now on
                 self.counters["planner_errors"][e] += 1
                 self.holding[e] = True

@@ -11,11 +11,13 @@ Each is off by default (the shipped MPC) and can be switched on alone:
   episodes, 4 fell at the shipped 25 ms and none at 10 ms, reference × 0.83 in both);
 * **latency estimate** (``latency_estimate``): :class:`LatencyEstimator` times each lift-off from the
   command to the first state that reads the foot unloaded; the median lag less the robot's own (one
-  control step) is each env's latency, added to ``latency_s`` in the prediction above. An env measured
-  at ``latency_turn_from`` or more replans its reference with planar speed × yaw rate at most
-  ``latency_turn_speed_product``: with 20 ms told, the shipped reference fell at 150zigzag's reversals
-  and the bound at 3 held them, but on a robot without latency the same bound costs 19 % on 150zigzag,
-  so an env measured below ``latency_turn_from`` keeps the shipped reference;
+  control step) is each env's latency, added to ``latency_s`` in the prediction above. Until
+  ``min_count`` lift-offs are timed (about 0.65 s) the robot is not compensated, so every env starts on
+  a cautious reference: planar speed × yaw rate at most ``latency_turn_speed_product`` and the speed,
+  acceleration and jerk limits × ``latency_reference_scale`` (at 20 ms a robot that ran the shipped
+  reference until measured fell near 1 s). An env measured at ``latency_turn_from`` or more keeps it;
+  one measured below replans on the shipped reference (the bound alone costs 19 % on 150zigzag without
+  latency, the cautious start up to 0.1 s);
 * **disturbance observer** (``observer``): :class:`DisturbanceObserver` low-passes the gap between
   the measured trunk accelerations (linear and angular, world frame) and the SRB model's under the
   forces sent; the MPC's dynamics carry the estimate as a constant acceleration
@@ -114,19 +116,22 @@ class RobustConfig:
     #: in the torque command (0: off); the damping is ``SwingConfig.joint_kd``
     swing_joint_kp: float = 0.0
     #: latency estimate (:class:`LatencyEstimator`): the state is predicted over ``latency_s`` plus each
-    #: env's measured sensing-to-actuation latency, and an env measured at ``latency_turn_from`` [s] or
-    #: more replans with planar speed × yaw rate at most ``latency_turn_speed_product`` [m·rad/s²]
+    #: env's measured sensing-to-actuation latency; each env starts on the cautious reference (planar speed
+    #: × yaw rate at most ``latency_turn_speed_product`` [m·rad/s²], speed, acceleration and jerk limits ×
+    #: ``latency_reference_scale``) and keeps it if measured at ``latency_turn_from`` [s] or more
     latency_estimate: bool = False
     latency_turn_from: float = 0.0075
     latency_turn_speed_product: float = 3.0
+    latency_reference_scale: float = 1.0
 
     def __post_init__(self):
         if not (self.latency_s >= 0 and math.isfinite(self.latency_s)):
             raise ValueError(f"RobustConfig.latency_s must be finite and >= 0, got {self.latency_s!r}")
         if not self.motor_strength > 0:
             raise ValueError(f"RobustConfig.motor_strength must be > 0, got {self.motor_strength!r}")
-        if not 0 < self.reference_scale <= 1:
-            raise ValueError(f"RobustConfig.reference_scale must be in (0, 1], got {self.reference_scale!r}")
+        for name in ("reference_scale", "latency_reference_scale"):
+            if not 0 < getattr(self, name) <= 1:
+                raise ValueError(f"RobustConfig.{name} must be in (0, 1], got {getattr(self, name)!r}")
         if not self.friction_mu >= 0:
             raise ValueError(f"RobustConfig.friction_mu must be >= 0, got {self.friction_mu!r}")
         if not (self.latency_turn_from >= 0 and math.isfinite(self.latency_turn_from)):
@@ -295,6 +300,11 @@ class LatencyEstimator:
         self.t_cmd = np.full((B, 4), np.nan)  # when the pending lift-off was commanded (nan: none)
         self.estimate = np.zeros(B)
 
+    @property
+    def measured(self) -> np.ndarray:
+        """``(B,)``: the estimate holds ``min_count`` lift-offs."""
+        return self.count >= self.min_count
+
     def reset(self, ids) -> None:
         self.lags[ids] = np.nan
         self.count[ids] = 0
@@ -312,7 +322,7 @@ class LatencyEstimator:
             self.count[b] += 1
         start = lifted & (foot_force > self.LOADED)
         self.t_cmd = np.where(start, time[:, None], self.t_cmd)
-        ready = self.count >= self.min_count
+        ready = self.measured
         if ready.any():
             med = np.nanmedian(self.lags[ready], axis=1)
             step = self.NOMINAL_LAG  # in whole control steps: the lags are, and a jittering estimate jitters the clock
