@@ -165,7 +165,8 @@ class MPCController(Controller):
             if est is not None:
                 est.resize(B)
 
-    def _make_planner(self, config) -> LookaheadPlanner:
+    def _make_planner(self, config=None) -> LookaheadPlanner:
+        config = self.planner_cfg if config is None else config
         return StopAndGoPlanner(config) if self.stop_and_go else LookaheadPlanner(config)
 
     # ----------------------------------------------------------------- reset
